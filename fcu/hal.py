@@ -1,0 +1,75 @@
+"""Hardware abstraction layer: the only door between the FCU and the world.
+
+The FCU calls these methods and nothing else outside ``fcu/``. The SITL implements
+them in ``sitl/hal_sim.py``; a real board would implement them over its drivers.
+
+Contract:
+- ``now_us`` is the injected clock in integer microseconds; every timeout in the FCU
+  uses it, never a wall clock.
+- ``read_*`` return the newest sample that became available since the previous call,
+  or ``None`` when there is none. They never block.
+- ``write_motors`` takes one PWM pulse width (µs) per motor, in motor-number order
+  (ArduPilot numbering: 1 front-right, 2 rear-left, 3 front-left, 4 rear-right).
+- ``write_servos`` takes a mapping ``channel -> pulse µs`` for the non-motor outputs
+  (arm joints, gripper).
+- ``storage_*`` read and atomically replace a named blob (parameters, logs).
+- ``link_*`` move raw bytes to and from the ground-station link; the MAVLink codec in
+  ``fcu/`` frames them.
+- ``truth_state`` exists only in simulation (ArduPilot's SITL "AHRS_EKF_TYPE 10"
+  idea); a real board returns ``None``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Protocol, runtime_checkable
+
+from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, MagSample, VehicleState
+
+
+@runtime_checkable
+class Hal(Protocol):
+    """What a board (or the simulator) provides to the FCU."""
+
+    def now_us(self) -> int:
+        """Current time of the injected clock, µs."""
+        ...
+
+    def read_imu(self) -> ImuSample | None: ...
+
+    def read_gnss(self) -> GnssSample | None: ...
+
+    def read_baro(self) -> BaroSample | None: ...
+
+    def read_mag(self) -> MagSample | None: ...
+
+    def read_battery(self) -> BatterySample | None: ...
+
+    def write_motors(self, pwm_us: Sequence[int]) -> None: ...
+
+    def write_servos(self, pwm_us: Mapping[int, int]) -> None: ...
+
+    def storage_read(self, name: str) -> bytes | None: ...
+
+    def storage_write(self, name: str, data: bytes) -> None:
+        """Replace blob ``name`` atomically: readers see the old or the new data, never a mix."""
+        ...
+
+    def link_read(self, max_bytes: int) -> bytes: ...
+
+    def link_write(self, data: bytes) -> None: ...
+
+    def truth_state(self) -> VehicleState | None: ...
+
+
+class MemoryStorage:
+    """A dictionary-backed storage, for tests and for boards without a file system."""
+
+    def __init__(self) -> None:
+        self._blobs: dict[str, bytes] = {}
+
+    def storage_read(self, name: str) -> bytes | None:
+        return self._blobs.get(name)
+
+    def storage_write(self, name: str, data: bytes) -> None:
+        self._blobs[name] = bytes(data)

@@ -1,0 +1,257 @@
+"""Parameter registry: one dataclass per group, every field described.
+
+Each parameter is a dataclass field made with :func:`param`, carrying its MAVLink
+name (ArduPilot style, at most 16 characters), units, range, default and a
+description. Groups are plain mutable dataclasses that the control code reads
+directly (attribute access is the cheapest read there is); the :class:`ParamRegistry`
+is the only writer, so every change is range-checked.
+
+The registry serves the MAVLink parameter protocol (stable index order), persists to
+the HAL's storage atomically, and renders ``docs/parameters.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+MAX_NAME_LEN = 16
+STORAGE_NAME = "params.txt"
+
+
+class ParamError(ValueError):
+    """A parameter could not be set; ``reason`` says why in words a user can act on."""
+
+    def __init__(self, name: str, reason: str) -> None:
+        super().__init__(f"{name}: {reason}")
+        self.name = name
+        self.reason = reason
+
+
+@dataclass(frozen=True, slots=True)
+class ParamMeta:
+    """Metadata of one parameter."""
+
+    name: str
+    default: float
+    units: str
+    min: float
+    max: float
+    description: str
+    integer: bool = False
+    values: tuple[tuple[int, str], ...] = ()
+
+    def check(self, value: float) -> float:
+        """Return ``value`` coerced to the parameter's type, or raise :class:`ParamError`."""
+        if isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, int | float):
+            raise ParamError(self.name, f"value {value!r} is not a number")
+        if not math.isfinite(value):
+            raise ParamError(self.name, f"value {value} is not finite")
+        if self.integer:
+            if abs(value - round(value)) > 1e-6:
+                raise ParamError(self.name, f"value {value} must be an integer")
+            value = round(value)
+        if value < self.min or value > self.max:
+            raise ParamError(
+                self.name, f"value {value:g} is outside [{self.min:g}, {self.max:g}] {self.units}".rstrip()
+            )
+        if self.values and int(value) not in {v for v, _ in self.values}:
+            allowed = ", ".join(f"{v}={label}" for v, label in self.values)
+            raise ParamError(self.name, f"value {value:g} is not one of {allowed}")
+        return value
+
+
+def param(
+    name: str,
+    default: float,
+    units: str,
+    lo: float,
+    hi: float,
+    description: str,
+    *,
+    integer: bool = False,
+    values: tuple[tuple[int, str], ...] = (),
+) -> Any:
+    """A dataclass field that is a parameter (see :class:`ParamMeta`)."""
+    meta = ParamMeta(name, default, units, lo, hi, description, integer, values)
+    return field(default=int(default) if integer else float(default), metadata={"param": meta})
+
+
+class _Storage(Protocol):
+    def storage_read(self, name: str) -> bytes | None: ...
+
+    def storage_write(self, name: str, data: bytes) -> None: ...
+
+
+@dataclass(slots=True)
+class _Entry:
+    meta: ParamMeta
+    group: Any
+    attr: str
+    group_title: str
+
+
+def group_params(group_cls: type) -> Iterator[tuple[str, ParamMeta]]:
+    """(attribute, metadata) of each parameter field of a group dataclass."""
+    for f in dataclasses.fields(group_cls):
+        meta = f.metadata.get("param")
+        if meta is not None:
+            yield f.name, meta
+
+
+class ParamRegistry:
+    """All parameters of the vehicle, addressed by MAVLink name or index."""
+
+    def __init__(self) -> None:
+        self._entries: dict[str, _Entry] = {}
+        self._order: list[str] = []
+        self._listeners: list[Callable[[str, float], None]] = []
+
+    # -- building -------------------------------------------------------------------
+    def add_group(self, group: Any, title: str) -> Any:
+        """Register every parameter field of the dataclass instance ``group``; returns it."""
+        for attr, meta in group_params(type(group)):
+            if len(meta.name) > MAX_NAME_LEN:
+                raise ValueError(f"parameter name {meta.name!r} is longer than {MAX_NAME_LEN} characters")
+            if meta.name in self._entries:
+                raise ValueError(f"parameter name {meta.name!r} registered twice")
+            if not meta.min <= meta.default <= meta.max:
+                raise ValueError(f"default of {meta.name} is outside its range")
+            self._entries[meta.name] = _Entry(meta, group, attr, title)
+            self._order.append(meta.name)
+        return group
+
+    def subscribe(self, listener: Callable[[str, float], None]) -> None:
+        """Call ``listener(name, value)`` after every successful set."""
+        self._listeners.append(listener)
+
+    # -- access ---------------------------------------------------------------------
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def names(self) -> list[str]:
+        """Names in index order (the MAVLink ``param_index``)."""
+        return list(self._order)
+
+    def meta(self, name: str) -> ParamMeta:
+        try:
+            return self._entries[name].meta
+        except KeyError:
+            raise ParamError(name, "no such parameter") from None
+
+    def index(self, name: str) -> int:
+        self.meta(name)
+        return self._order.index(name)
+
+    def name_at(self, index: int) -> str:
+        if not 0 <= index < len(self._order):
+            raise ParamError(str(index), f"index out of range 0..{len(self._order) - 1}")
+        return self._order[index]
+
+    def get(self, name: str) -> float:
+        try:
+            e = self._entries[name]
+        except KeyError:
+            raise ParamError(name, "no such parameter") from None
+        return getattr(e.group, e.attr)
+
+    def set(self, name: str, value: float) -> float:
+        """Set a parameter after checking it; returns the stored value or raises ParamError."""
+        try:
+            e = self._entries[name]
+        except KeyError:
+            raise ParamError(name, "no such parameter") from None
+        v = e.meta.check(value)
+        setattr(e.group, e.attr, v)
+        for listener in self._listeners:
+            listener(name, v)
+        return v
+
+    def items(self) -> Iterable[tuple[str, float]]:
+        for name in self._order:
+            yield name, self.get(name)
+
+    def reset_defaults(self) -> None:
+        for name in self._order:
+            self.set(name, self._entries[name].meta.default)
+
+    # -- persistence ----------------------------------------------------------------
+    def dumps(self) -> str:
+        """Text form: one ``NAME,value`` line per parameter, as Mission Planner's .param files."""
+        lines = []
+        for name, value in self.items():
+            lines.append(f"{name},{value:d}" if isinstance(value, int) else f"{name},{value!r}")
+        return "\n".join(lines) + "\n"
+
+    def loads(self, text: str) -> list[str]:
+        """Apply a text form; bad lines are skipped. Returns a list of problems (empty when clean)."""
+        problems: list[str] = []
+        for lineno, raw in enumerate(text.splitlines(), start=1):
+            line = raw.strip()
+            if not line or line.startswith("#"):
+                continue
+            parts = line.replace("\t", ",").replace(" ", ",").split(",")
+            parts = [p for p in parts if p]
+            if len(parts) != 2:
+                problems.append(f"line {lineno}: expected NAME,VALUE, got {raw!r}")
+                continue
+            name, text_value = parts
+            try:
+                value = float(text_value)
+            except ValueError:
+                problems.append(f"line {lineno}: {name}: value {text_value!r} is not a number")
+                continue
+            try:
+                self.set(name, value)
+            except ParamError as err:
+                problems.append(f"line {lineno}: {err}")
+        return problems
+
+    def save(self, storage: _Storage) -> None:
+        storage.storage_write(STORAGE_NAME, self.dumps().encode())
+
+    def load(self, storage: _Storage) -> list[str]:
+        """Load persisted values, if any; returns the problems found."""
+        blob = storage.storage_read(STORAGE_NAME)
+        if blob is None:
+            return []
+        try:
+            text = blob.decode()
+        except UnicodeDecodeError:
+            return [f"{STORAGE_NAME} is not UTF-8 text; defaults kept"]
+        return self.loads(text)
+
+    # -- documentation --------------------------------------------------------------
+    def render_markdown(self) -> str:
+        """The text of ``docs/parameters.md``."""
+        out = [
+            "# Parameters",
+            "",
+            "Generated from the parameter registry by `python -m gcs_tools.paramdoc`; do not edit by hand.",
+            "A test fails when this file is out of date.",
+            "",
+        ]
+        current = None
+        for name in self._order:
+            e = self._entries[name]
+            if e.group_title != current:
+                current = e.group_title
+                out += [f"## {current}", "", "| Name | Default | Range | Units | Description |", "|---|---|---|---|---|"]
+            m = e.meta
+            default = f"{int(m.default)}" if m.integer else f"{m.default:g}"
+            desc = m.description
+            if m.values:
+                desc += " Values: " + ", ".join(f"{v} = {label}" for v, label in m.values) + "."
+            out.append(f"| `{m.name}` | {default} | {m.min:g} … {m.max:g} | {m.units} | {desc} |")
+            nxt = self._order.index(name) + 1
+            if nxt == len(self._order) or self._entries[self._order[nxt]].group_title != current:
+                out.append("")
+        return "\n".join(out)
