@@ -1,0 +1,85 @@
+"""The flight-controller interface and the PID cascade that implements it.
+
+Every flight controller (PID now; MRAC, PID+MRAC and L1 adaptive later) honours
+:class:`FlightController`: three stages called by the scheduler at their own rates, in
+data-flow order, each a thin wrapper that keeps the loop state and calls pure step
+functions. A contract test checks that every registered controller honours it.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from fcu.control.attitude import AttitudeParams, attitude_step
+from fcu.control.position import POS_RESET, PosControlParams, position_step
+from fcu.control.rate import RATE_RESET, RateParams, rate_step
+from fcu.messages import (
+    NO_SATURATION,
+    ActuatorSetpoint,
+    AttitudeSetpoint,
+    MixerSaturation,
+    RateSetpoint,
+    TrajectorySetpoint,
+    Vec3,
+    VehicleState,
+)
+
+
+class FlightController(Protocol):
+    """Reference -> wrench demand, in three stages."""
+
+    name: str
+
+    def position(self, ref: TrajectorySetpoint, est: VehicleState, dt: float) -> AttitudeSetpoint:
+        """Outer loop: trajectory reference -> attitude and thrust setpoint."""
+        ...
+
+    def attitude(self, sp: AttitudeSetpoint, est: VehicleState, dt: float) -> RateSetpoint:
+        """Middle loop: attitude setpoint -> body-rate setpoint."""
+        ...
+
+    def rate(self, sp: RateSetpoint, est: VehicleState, dt: float, torque_ff_frd_nm: Vec3) -> ActuatorSetpoint:
+        """Inner loop: body-rate setpoint -> collective thrust (N) and body torque (N·m)."""
+        ...
+
+    def set_saturation(self, sat: MixerSaturation) -> None:
+        """The mixer's saturation flags of the last allocation (for anti-windup)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget all loop state (on arming, mode change to a fresh start)."""
+        ...
+
+
+class PidCascade:
+    """Position P → velocity PID (+ velocity/acceleration feed-forward) → attitude √P (+ jerk rate FF) → rate PID."""
+
+    name = "pid"
+
+    def __init__(self, pos: PosControlParams, att: AttitudeParams, rate: RateParams) -> None:
+        self.pos_params = pos
+        self.att_params = att
+        self.rate_params = rate
+        self._pos_state = POS_RESET
+        self._rate_state = RATE_RESET
+        self._sat = NO_SATURATION
+
+    def position(self, ref: TrajectorySetpoint, est: VehicleState, dt: float) -> AttitudeSetpoint:
+        sp, self._pos_state = position_step(self.pos_params, self._pos_state, ref, est, self._sat, dt)
+        return sp
+
+    def attitude(self, sp: AttitudeSetpoint, est: VehicleState, dt: float) -> RateSetpoint:
+        return attitude_step(self.att_params, sp, est, dt)
+
+    def rate(self, sp: RateSetpoint, est: VehicleState, dt: float, torque_ff_frd_nm: Vec3) -> ActuatorSetpoint:
+        out, self._rate_state = rate_step(self.rate_params, self._rate_state, sp, est, self._sat, dt,
+                                          torque_ff_frd_nm)
+        return out
+
+    def set_saturation(self, sat: MixerSaturation) -> None:
+        self._sat = sat
+
+    def reset(self) -> None:
+        self._pos_state = POS_RESET
+        self._rate_state = RATE_RESET
+        self._sat = NO_SATURATION

@@ -1,0 +1,202 @@
+"""Quad-X motor mixer: wrench demand -> per-motor thrust -> linearised throttle -> PWM µs.
+
+Motor layout and numbering follow ArduCopter's quad X (AP_MotorsMatrix, FRAME_TYPE 1):
+motor 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW. Body frame
+FRD, motors at (±a, ±a) with a = arm length / √2. A motor of thrust f at (x, y) gives
+roll torque −y·f, pitch torque x·f; a CCW rotor (seen from above) gives the body a
++c·f yaw torque in FRD (c = k_M / k_F, metres).
+
+Saturation policy, as ArduCopter's: roll and pitch keep priority over collective
+thrust, and yaw yields first. The result says which demand directions were cut so the
+loops freeze their integrators there.
+
+Thrust linearisation: ArduPilot's MOT_THST_EXPO model, thrust fraction
+t = (1 − e)·u + e·u², solved for throttle u; e = 1 for a rotor whose speed is linear
+in throttle and whose thrust is k_F ω².
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from fcu.messages import MixerSaturation
+from fcu.params import param
+
+N_MOTORS = 4
+# (x sign, y sign, yaw sign) per motor, ArduCopter quad-X order.
+_LAYOUT: tuple[tuple[float, float, float], ...] = (
+    (1.0, 1.0, 1.0),  # 1 front-right, CCW
+    (-1.0, -1.0, 1.0),  # 2 rear-left, CCW
+    (1.0, -1.0, -1.0),  # 3 front-left, CW
+    (-1.0, 1.0, -1.0),  # 4 rear-right, CW
+)
+
+
+@dataclass
+class MotorParams:
+    """MOT_* parameters (ArduCopter names where ArduCopter has them)."""
+
+    pwm_min: int = param("MOT_PWM_MIN", 1000, "PWM", 800, 2200, "PWM output for zero throttle.", integer=True)
+    pwm_max: int = param("MOT_PWM_MAX", 2000, "PWM", 800, 2200, "PWM output for full throttle.", integer=True)
+    spin_arm: float = param("MOT_SPIN_ARM", 0.10, "", 0.0, 0.3, "Throttle while armed on the ground (ground idle).")
+    spin_min: float = param("MOT_SPIN_MIN", 0.15, "", 0.0, 0.3, "Lowest throttle in flight.")
+    spin_max: float = param("MOT_SPIN_MAX", 0.98, "", 0.9, 1.0, "Highest throttle in flight.")
+    thst_expo: float = param("MOT_THST_EXPO", 1.0, "", -1.0, 1.0,
+                             "Thrust curve: thrust fraction = (1-e)u + e u² of throttle u.")
+    thst_max: float = param("MOT_THST_MAX", 44.13, "N", 1.0, 500.0, "Thrust of one motor at full throttle.")
+    yaw_coef: float = param("MOT_YAW_COEF", 0.016, "m", 0.001, 0.2,
+                            "Rotor yaw torque per newton of thrust (k_M / k_F).")
+    spool_time: float = param("MOT_SPOOL_TIME", 0.5, "s", 0.05, 2.0,
+                              "Time to spool from ground idle to full control.")
+    arm_len: float = param("FRAME_ARM_LEN", 0.4475, "m", 0.05, 2.0,
+                           "Distance from the body centre to each rotor axis (half the diagonal wheelbase).")
+
+
+class MixResult(NamedTuple):
+    """Per-motor thrust (N), throttle (0..1), and the saturation flags of the allocation."""
+
+    thrust_n: tuple[float, ...]
+    throttle: tuple[float, ...]
+    saturation: MixerSaturation
+
+
+def thrust_to_throttle(frac: float, expo: float) -> float:
+    """Throttle u in [0, 1] that gives thrust fraction ``frac`` under the MOT_THST_EXPO curve."""
+    if frac <= 0.0:
+        return 0.0
+    if frac >= 1.0:
+        return 1.0
+    if abs(expo) < 1e-6:
+        return frac
+    a = 1.0 - expo
+    return (-a + math.sqrt(a * a + 4.0 * expo * frac)) / (2.0 * expo)
+
+
+def throttle_to_thrust(u: float, expo: float) -> float:
+    """Thrust fraction of throttle u under the MOT_THST_EXPO curve."""
+    return (1.0 - expo) * u + expo * u * u
+
+
+def mix(p: MotorParams, thrust_n: float, torque_frd_nm: tuple[float, float, float]) -> MixResult:
+    """Allocate a wrench demand to the four motors with roll/pitch priority and yaw yielding first."""
+    tx, ty, tz = torque_frd_nm
+    if not (math.isfinite(thrust_n) and math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
+        thrust_n, tx, ty, tz = 0.0, 0.0, 0.0, 0.0
+    a = p.arm_len * 0.70710678118654752
+    k_rp = 1.0 / (4.0 * a)
+    k_yaw = 1.0 / (4.0 * p.yaw_coef)
+    f_min = p.thst_max * throttle_to_thrust(p.spin_min, p.thst_expo)
+    f_max = p.thst_max * throttle_to_thrust(p.spin_max, p.thst_expo)
+    span = f_max - f_min
+
+    rp = [(-ys * tx + xs * ty) * k_rp for xs, ys, _ in _LAYOUT]
+    yw = [zs * tz * k_yaw for _, _, zs in _LAYOUT]
+    rp_hi = max(rp)
+    rp_lo = min(rp)
+    roll_sat = pitch_sat = yaw_sat = thr_pos = thr_neg = False
+
+    # 1. Roll/pitch must fit the span; scale them down if not.
+    if rp_hi - rp_lo > span:
+        k = span / (rp_hi - rp_lo)
+        rp = [r * k for r in rp]
+        rp_hi *= k
+        rp_lo *= k
+        roll_sat = tx != 0.0
+        pitch_sat = ty != 0.0
+    # 2. Collective thrust gives way to roll/pitch.
+    base = thrust_n * 0.25
+    lo_base = f_min - rp_lo
+    hi_base = f_max - rp_hi
+    if base > hi_base:
+        base = hi_base
+        thr_pos = True
+    elif base < lo_base:
+        base = lo_base
+        thr_neg = True
+    # 3. Yaw gets what headroom is left.
+    k_y = 1.0
+    for r, y in zip(rp, yw, strict=True):
+        f = base + r + y
+        if f > f_max and y > 0.0:
+            k_y = min(k_y, (f_max - base - r) / y)
+        elif f < f_min and y < 0.0:
+            k_y = min(k_y, (f_min - base - r) / y)
+    if k_y < 1.0:
+        k_y = max(k_y, 0.0)
+        yaw_sat = tz != 0.0
+    thrusts = tuple(base + r + y * k_y for r, y in zip(rp, yw, strict=True))
+    inv_max = 1.0 / p.thst_max
+    throttles = tuple(thrust_to_throttle(f * inv_max, p.thst_expo) for f in thrusts)
+    sat = MixerSaturation(
+        roll_pos=roll_sat and tx > 0.0,
+        roll_neg=roll_sat and tx < 0.0,
+        pitch_pos=pitch_sat and ty > 0.0,
+        pitch_neg=pitch_sat and ty < 0.0,
+        yaw_pos=yaw_sat and tz > 0.0,
+        yaw_neg=yaw_sat and tz < 0.0,
+        thrust_pos=thr_pos,
+        thrust_neg=thr_neg,
+    )
+    return MixResult(thrusts, throttles, sat)
+
+
+def wrench_of(p: MotorParams, thrust_n: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """Forward allocation: (collective N, roll, pitch, yaw N·m) produced by per-motor thrusts."""
+    a = p.arm_len * 0.70710678118654752
+    total = sum(thrust_n)
+    tx = sum(-ys * a * f for (_, ys, _), f in zip(_LAYOUT, thrust_n, strict=True))
+    ty = sum(xs * a * f for (xs, _, _), f in zip(_LAYOUT, thrust_n, strict=True))
+    tz = sum(zs * p.yaw_coef * f for (_, _, zs), f in zip(_LAYOUT, thrust_n, strict=True))
+    return total, tx, ty, tz
+
+
+def throttle_to_pwm(p: MotorParams, u: float) -> int:
+    """PWM pulse (µs) for throttle u in [0, 1]."""
+    u = 0.0 if u < 0.0 else 1.0 if u > 1.0 else u
+    return round(p.pwm_min + (p.pwm_max - p.pwm_min) * u)
+
+
+# --- spool state (ArduCopter's AP_Motors::SpoolState), a table with a pure transition ----------------
+
+SHUT_DOWN = "SHUT_DOWN"
+GROUND_IDLE = "GROUND_IDLE"
+SPOOLING_UP = "SPOOLING_UP"
+THROTTLE_UNLIMITED = "THROTTLE_UNLIMITED"
+SPOOLING_DOWN = "SPOOLING_DOWN"
+
+# (current, desired) -> next, when the ramp has reached its end for the current state.
+# Ramp value r in [0, 1]: 0 = ground idle, 1 = full control authority.
+_SPOOL_NEXT: dict[tuple[str, str], str] = {
+    (SHUT_DOWN, GROUND_IDLE): GROUND_IDLE,
+    (SHUT_DOWN, THROTTLE_UNLIMITED): GROUND_IDLE,
+    (GROUND_IDLE, SHUT_DOWN): SHUT_DOWN,
+    (GROUND_IDLE, THROTTLE_UNLIMITED): SPOOLING_UP,
+    (SPOOLING_UP, THROTTLE_UNLIMITED): THROTTLE_UNLIMITED,
+    (SPOOLING_UP, GROUND_IDLE): SPOOLING_DOWN,
+    (SPOOLING_UP, SHUT_DOWN): SPOOLING_DOWN,
+    (THROTTLE_UNLIMITED, GROUND_IDLE): SPOOLING_DOWN,
+    (THROTTLE_UNLIMITED, SHUT_DOWN): SPOOLING_DOWN,
+    (SPOOLING_DOWN, GROUND_IDLE): GROUND_IDLE,
+    (SPOOLING_DOWN, SHUT_DOWN): GROUND_IDLE,
+    (SPOOLING_DOWN, THROTTLE_UNLIMITED): SPOOLING_UP,
+}
+
+
+def spool_step(state: str, desired: str, ramp: float, dt: float, spool_time: float) -> tuple[str, float]:
+    """Advance the spool state machine by ``dt`` seconds; returns (state, ramp)."""
+    step = dt / spool_time
+    if state == SPOOLING_UP:
+        ramp = min(1.0, ramp + step)
+        if desired != THROTTLE_UNLIMITED:
+            return _SPOOL_NEXT[(state, desired)], ramp
+        return (THROTTLE_UNLIMITED, 1.0) if ramp >= 1.0 else (state, ramp)
+    if state == SPOOLING_DOWN:
+        ramp = max(0.0, ramp - step)
+        if desired == THROTTLE_UNLIMITED:
+            return SPOOLING_UP, ramp
+        return (GROUND_IDLE, 0.0) if ramp <= 0.0 else (state, ramp)
+    if state == desired:
+        return state, ramp
+    return _SPOOL_NEXT.get((state, desired), state), ramp

@@ -1,0 +1,413 @@
+"""The vehicle application: parameters, the scheduler table, and the commands a GCS gives.
+
+Read :data:`Copter.TASKS` first: it is the main loop, top to bottom, in data-flow
+order (sensors → estimator → mode → position → attitude → rate → motors), then the
+slower housekeeping. Everything reaches the world through the HAL passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from fcu.control.attitude import AttitudeParams
+from fcu.control.controller import FlightController, PidCascade
+from fcu.control.mixer import (
+    GROUND_IDLE,
+    SHUT_DOWN,
+    SPOOLING_UP,
+    THROTTLE_UNLIMITED,
+    MotorParams,
+    mix,
+    spool_step,
+    throttle_to_pwm,
+)
+from fcu.control.position import GRAVITY_M_S2, PosControlParams
+from fcu.control.rate import RateParams
+from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
+from fcu.estimation.truth import TruthEstimator
+from fcu.geometry import quat_to_euler
+from fcu.hal import Hal
+from fcu.log import FlightLog
+from fcu.messages import (
+    NO_SATURATION,
+    ActuatorSetpoint,
+    AttitudeSetpoint,
+    BaroSample,
+    BatterySample,
+    GnssSample,
+    MagSample,
+    MixerSaturation,
+    RateSetpoint,
+    TrajectorySetpoint,
+    VehicleState,
+)
+from fcu.modes import GuidedMode, LandMode, LandParams, hold_setpoint
+from fcu.params import ParamRegistry, param
+from fcu.scheduler import Scheduler, Task
+from fcu.trajectory import Limits, Trajectory, Waypoint, WpnavParams
+
+MAIN_RATE_HZ = 400
+EKF_TYPE_ESKF = 3
+EKF_TYPE_TRUTH = 10
+
+
+@dataclass
+class SystemParams:
+    """Top-level parameters."""
+
+    ekf_type: int = param("AHRS_EKF_TYPE", EKF_TYPE_TRUTH, "", 3, 10,
+                          "State estimator flown on: 10 = simulator truth (SITL only).", integer=True,
+                          values=((EKF_TYPE_TRUTH, "SITL truth"),))
+    disarm_delay: float = param("DISARM_DELAY", 10, "s", 0, 127,
+                                "Disarm after this long armed on the ground without taking off (0 = never).")
+    land_trigger_s: float = param("LAND_DET_TIME", 1.0, "s", 0.2, 5.0,
+                                  "How long the landed conditions must hold before landing is declared.")
+
+
+class CommandError(ValueError):
+    """A command was refused; the message says why (sent to the GCS as STATUSTEXT / result)."""
+
+
+class Copter:
+    """The FCU. Construct with a HAL, then call :meth:`tick` at 400 Hz of the HAL clock."""
+
+    def __init__(self, hal: Hal, load_params: bool = True) -> None:
+        self.hal = hal
+        self.params = ParamRegistry()
+        reg = self.params
+        self.sys = reg.add_group(SystemParams(), "System")
+        self.psc = reg.add_group(PosControlParams(), "Position controller (PSC)")
+        self.atc = reg.add_group(AttitudeParams(), "Attitude controller (ATC)")
+        self.rat = reg.add_group(RateParams(), "Rate controller (ATC_RAT) and inertia")
+        self.mot = reg.add_group(MotorParams(), "Motors and mixer (MOT)")
+        self.wpnav = reg.add_group(WpnavParams(), "Waypoint navigation (WPNAV)")
+        self.land_params = reg.add_group(LandParams(), "Landing (LAND)")
+        self.param_problems = reg.load(hal) if load_params else []
+        self._params_dirty = False
+        reg.subscribe(self._on_param_set)
+
+        self.controller: FlightController = PidCascade(self.psc, self.atc, self.rat)
+        self.estimator: Estimator = self._make_estimator()
+        self.log = FlightLog()
+        self._declare_log()
+        self.statustext: list[tuple[int, str]] = []
+
+        self.guided = GuidedMode()
+        self.land_mode = LandMode(self.land_params)
+        self.modes = {m.number: m for m in (self.guided, self.land_mode)}
+        self.mode = self.guided
+
+        self.armed = False
+        self.flying = False
+        self.spool_state = SHUT_DOWN
+        self.spool_desired = SHUT_DOWN
+        self._spool_ramp = 0.0
+        self._armed_us = 0
+        self._landed_since_us: int | None = None
+        self._takeoff_pending: float | None = None
+
+        z3 = (0.0, 0.0, 0.0)
+        self.est = VehicleState(0, z3, z3, z3, (1.0, 0.0, 0.0, 0.0), z3, valid=False)
+        self.ref = hold_setpoint(0, z3, 0.0)
+        self.att_sp = AttitudeSetpoint(0, (1.0, 0.0, 0.0, 0.0), 0.0, z3)
+        self.rate_sp = RateSetpoint(0, z3, 0.0)
+        self.act_sp = ActuatorSetpoint(0, 0.0, z3)
+        self.saturation: MixerSaturation = NO_SATURATION
+        self.motor_pwm: tuple[int, ...] = (self.mot.pwm_min,) * 4
+        self.motor_throttle: tuple[float, ...] = (0.0,) * 4
+        self._imu = None
+        self._gnss: GnssSample | None = None
+        self._baro: BaroSample | None = None
+        self._mag: MagSample | None = None
+        self.battery: BatterySample | None = None
+        self.nonfinite_inputs = 0
+        self._last_us: dict[str, int] = {}
+
+        self.TASKS = [
+            # name, function, rate Hz, budget µs — the main loop, in data-flow order
+            Task("read_sensors", self._task_read_sensors, 400, 30),
+            Task("estimate", self._task_estimate, 400, 60),
+            Task("flight_mode", self._task_flight_mode, 400, 20),
+            Task("position_ctrl", self._task_position, 400, 40),
+            Task("attitude_ctrl", self._task_attitude, 400, 30),
+            Task("rate_ctrl", self._task_rate, 400, 30),
+            Task("motors_output", self._task_motors, 400, 30),
+            # housekeeping
+            Task("land_detector", self._task_land_detector, 50, 20),
+            Task("battery", self._task_battery, 10, 20),
+            Task("logger", self._task_logger, 50, 40),
+            Task("param_save", self._task_param_save, 1, 2000),
+        ]
+        self.scheduler = Scheduler(MAIN_RATE_HZ, self.TASKS, hal.cpu_time_us, self._on_task_error)
+
+    # ---------------------------------------------------------------- set-up helpers
+    def _make_estimator(self) -> Estimator:
+        if self.sys.ekf_type == EKF_TYPE_TRUTH:
+            return TruthEstimator()
+        raise CommandError(f"AHRS_EKF_TYPE {self.sys.ekf_type} is not available in this build")
+
+    def _on_param_set(self, name: str, value: float) -> None:
+        self._params_dirty = True
+        if name == "AHRS_EKF_TYPE" and self.estimator.name != ("truth" if value == EKF_TYPE_TRUTH else "eskf"):
+            self.estimator = self._make_estimator()
+
+    def _on_task_error(self, task: str, err: Exception) -> None:
+        self.send_statustext(f"internal error in {task}: {type(err).__name__}")
+
+    def send_statustext(self, text: str) -> None:
+        """Queue a message for the GCS (STATUSTEXT once the MAVLink link exists)."""
+        self.statustext.append((self.hal.now_us(), text[:50]))
+
+    def _declare_log(self) -> None:
+        self.log.declare("PSC", ("ref_n", "ref_e", "ref_d", "pos_n", "pos_e", "pos_d",
+                                 "rvel_n", "rvel_e", "rvel_d", "vel_n", "vel_e", "vel_d"))
+        self.log.declare("ATT", ("roll", "pitch", "yaw", "des_roll", "des_pitch", "des_yaw", "thrust_n"))
+        self.log.declare("RATE", ("p", "q", "r", "des_p", "des_q", "des_r"))
+        self.log.declare("MOT", ("m1", "m2", "m3", "m4", "sat"))
+        self.log.declare("BAT", ("volt", "curr", "mah"))
+        self.log.declare("MODE", ("mode", "armed", "flying"))
+
+    # ---------------------------------------------------------------- the loop
+    def tick(self) -> None:
+        """One main-loop iteration (call at 400 Hz of the HAL clock)."""
+        self.scheduler.tick()
+
+    def _dt(self, key: str, now: int, rate_hz: int) -> float:
+        """Task interval from the clock, clamped to [0.5, 2] nominal periods (s)."""
+        last = self._last_us.get(key)
+        self._last_us[key] = now
+        nominal = 1.0 / rate_hz
+        if last is None:
+            return nominal
+        dt = (now - last) * 1e-6
+        return min(max(dt, 0.5 * nominal), 2.0 * nominal)
+
+    def _task_read_sensors(self) -> None:
+        hal = self.hal
+        self._imu = hal.read_imu()
+        g = hal.read_gnss()
+        if g is not None:
+            self._gnss = g
+        b = hal.read_baro()
+        if b is not None:
+            self._baro = b
+        m = hal.read_mag()
+        if m is not None:
+            self._mag = m
+
+    def _task_estimate(self) -> None:
+        now = self.hal.now_us()
+        inputs = SensorInputs(now, self._imu, self._gnss, self._baro, self._mag, self.hal.truth_state())
+        self._gnss = self._baro = self._mag = None
+        est = self.estimator.update(inputs)
+        if est.valid and not (math.isfinite(est.pos_ned_m[0]) and math.isfinite(est.att_q[0])):
+            self.nonfinite_inputs += 1
+            return
+        self.est = est
+
+    def _task_flight_mode(self) -> None:
+        now = self.hal.now_us()
+        if self._takeoff_pending is not None and self.spool_state == THROTTLE_UNLIMITED:
+            self._start_takeoff(now, self._takeoff_pending)
+            self._takeoff_pending = None
+        if self.flying:
+            self.ref = self.mode.update(now, self.est)
+        else:
+            self.ref = hold_setpoint(now, self.est.pos_ned_m, self._yaw())
+
+    def _control_active(self) -> bool:
+        return self.armed and self.spool_state in (SPOOLING_UP, THROTTLE_UNLIMITED) and self.est.valid
+
+    def _task_position(self) -> None:
+        dt = self._dt("pos", self.hal.now_us(), 400)
+        if self._control_active():
+            self.att_sp = self.controller.position(self.ref, self.est, dt)
+
+    def _task_attitude(self) -> None:
+        dt = self._dt("att", self.hal.now_us(), 400)
+        if self._control_active():
+            self.rate_sp = self.controller.attitude(self.att_sp, self.est, dt)
+
+    def _task_rate(self) -> None:
+        dt = self._dt("rate", self.hal.now_us(), 400)
+        if self._control_active():
+            self.act_sp = self.controller.rate(self.rate_sp, self.est, dt, (0.0, 0.0, 0.0))
+
+    def _task_motors(self) -> None:
+        now = self.hal.now_us()
+        dt = self._dt("mot", now, 400)
+        mot = self.mot
+        self.spool_state, self._spool_ramp = spool_step(self.spool_state, self.spool_desired, self._spool_ramp,
+                                                        dt, mot.spool_time)
+        state = self.spool_state
+        if state == SHUT_DOWN:
+            throttles = (0.0,) * 4
+            sat = NO_SATURATION
+        elif state == GROUND_IDLE:
+            throttles = (mot.spin_arm,) * 4
+            sat = NO_SATURATION
+            self.controller.reset()
+        else:
+            res = mix(mot, self.act_sp.thrust_n, self.act_sp.torque_frd_nm)
+            sat = res.saturation
+            if state == THROTTLE_UNLIMITED:
+                throttles = res.throttle
+            else:  # spooling: blend from ground idle to the controller's demand
+                r = self._spool_ramp
+                throttles = tuple(mot.spin_arm + r * (max(u, mot.spin_min) - mot.spin_arm) for u in res.throttle)
+                if not self.flying:
+                    self.controller.reset()
+        self.saturation = sat
+        self.controller.set_saturation(sat)
+        self.motor_throttle = throttles
+        pwm = tuple(throttle_to_pwm(mot, u) for u in throttles)
+        self.motor_pwm = pwm
+        self.hal.write_motors(pwm)
+
+    def _task_land_detector(self) -> None:
+        """Landed when thrust is at its lower limit (or below a quarter of hover) and the vehicle is still."""
+        now = self.hal.now_us()
+        if not self.armed:
+            self._landed_since_us = None
+            return
+        if not self.flying:
+            delay = self.sys.disarm_delay
+            if (delay > 0 and self._takeoff_pending is None
+                    and now - self._armed_us > delay * 1e6 and self.spool_desired == GROUND_IDLE):
+                self.disarm(reason="auto-disarm: armed on the ground without take-off")
+            return
+        weight = self.psc.mass * GRAVITY_M_S2
+        low_thrust = self.saturation.thrust_neg or self.act_sp.thrust_n < 0.25 * weight
+        still = all(abs(v) < 0.3 for v in self.est.vel_ned_m_s)
+        descending_mode = self.mode is self.land_mode
+        if low_thrust and still and descending_mode:
+            if self._landed_since_us is None:
+                self._landed_since_us = now
+            elif now - self._landed_since_us >= self.sys.land_trigger_s * 1e6:
+                self.flying = False
+                self.send_statustext("Landed")
+                self.disarm(reason="landed")
+        else:
+            self._landed_since_us = None
+
+    def _task_battery(self) -> None:
+        b = self.hal.read_battery()
+        if b is not None:
+            self.battery = b
+
+    def _task_logger(self) -> None:
+        now = self.hal.now_us()
+        r, e = self.ref, self.est
+        self.log.write("PSC", (now, *r.pos_ned_m, *e.pos_ned_m, *r.vel_ned_m_s, *e.vel_ned_m_s))
+        roll, pitch, yaw = quat_to_euler(e.att_q)
+        droll, dpitch, dyaw = quat_to_euler(self.att_sp.q_d)
+        self.log.write("ATT", (now, roll, pitch, yaw, droll, dpitch, dyaw, self.act_sp.thrust_n))
+        self.log.write("RATE", (now, *e.rate_frd_rad_s, *self.rate_sp.rate_frd_rad_s))
+        s = self.saturation
+        sat_bits = (s.roll_pos | s.roll_neg) | (s.pitch_pos | s.pitch_neg) << 1 | (s.yaw_pos | s.yaw_neg) << 2 \
+            | (s.thrust_pos | s.thrust_neg) << 3
+        self.log.write("MOT", (now, *self.motor_pwm, sat_bits))
+        if self.battery is not None:
+            b = self.battery
+            self.log.write("BAT", (now, b.voltage_v, b.current_a, b.consumed_mah))
+
+    def _task_param_save(self) -> None:
+        if self._params_dirty:
+            self._params_dirty = False
+            self.params.save(self.hal)
+
+    # ---------------------------------------------------------------- state helpers
+    def _yaw(self) -> float:
+        return quat_to_euler(self.est.att_q)[2]
+
+    def health(self) -> EstimatorHealth:
+        return self.estimator.health()
+
+    def _log_mode(self) -> None:
+        self.log.write("MODE", (self.hal.now_us(), self.mode.number, int(self.armed), int(self.flying)))
+
+    # ---------------------------------------------------------------- commands
+    def arm(self) -> None:
+        """Arm (motors to ground idle) after the pre-arm checks; raises CommandError with the reason."""
+        if self.armed:
+            return
+        h = self.estimator.health()
+        if not h.arm_ready:
+            raise CommandError(f"PreArm: estimator not ready: {h.reason or 'unhealthy'}")
+        if not self.est.valid:
+            raise CommandError("PreArm: no valid state estimate")
+        self.armed = True
+        self.flying = False
+        self._armed_us = self.hal.now_us()
+        self.spool_desired = GROUND_IDLE
+        self.controller.reset()
+        self.mode.enter(self.hal.now_us(), self.est, self._yaw())
+        self._log_mode()
+
+    def disarm(self, reason: str = "commanded", force: bool = False) -> None:
+        """Disarm; refused in flight unless forced."""
+        if not self.armed:
+            return
+        if self.flying and not force:
+            raise CommandError("Disarm refused: vehicle is flying (use force)")
+        self.armed = False
+        self.flying = False
+        self.spool_desired = SHUT_DOWN
+        self.spool_state = SHUT_DOWN
+        self._spool_ramp = 0.0
+        self._takeoff_pending = None
+        self.send_statustext(f"Disarmed: {reason}")
+        self._log_mode()
+
+    def set_mode(self, number: int) -> None:
+        """Switch flight mode by ArduCopter number; raises CommandError if unknown or not allowed."""
+        mode = self.modes.get(number)
+        if mode is None:
+            raise CommandError(f"mode {number} is not available (have {sorted(self.modes)})")
+        if mode.requires_position and not self.est.valid:
+            raise CommandError(f"{mode.name} needs a position estimate")
+        self.mode = mode
+        mode.enter(self.hal.now_us(), self.est, self._yaw())
+        self._log_mode()
+
+    def takeoff(self, alt_m: float) -> None:
+        """GUIDED take-off to ``alt_m`` above the current position; needs armed on the ground."""
+        if not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
+            raise CommandError(f"take-off altitude {alt_m} m must be within 0.5 … 500 m")
+        if not self.armed:
+            raise CommandError("take-off refused: not armed")
+        if self.mode is not self.guided:
+            raise CommandError("take-off needs GUIDED mode")
+        if self.flying:
+            raise CommandError("take-off refused: already flying")
+        self._takeoff_pending = alt_m
+        self.spool_desired = THROTTLE_UNLIMITED
+
+    def _start_takeoff(self, now: int, alt_m: float) -> None:
+        p = self.est.pos_ned_m
+        yaw = self._yaw()
+        start = Waypoint(p, yaw)
+        top = Waypoint((p[0], p[1], p[2] - alt_m), yaw)
+        self.guided.set_trajectory(Trajectory(start, [top], Limits.from_params(self.wpnav), now))
+        self.flying = True
+        self._log_mode()
+
+    def fly_waypoints(self, waypoints: list[Waypoint], speed_m_s: float | None = None,
+                      hold_start_s: float = 0.0) -> Trajectory:
+        """GUIDED: fly through ``waypoints`` (NED) from the current reference, stopping at each."""
+        if not self.flying or self.mode is not self.guided:
+            raise CommandError("waypoints need GUIDED mode and a flying vehicle")
+        now = self.hal.now_us()
+        here = self.ref
+        start = Waypoint(here.pos_ned_m, here.yaw_rad, hold_start_s)
+        traj = Trajectory(start, waypoints, Limits.from_params(self.wpnav, speed_m_s), now)
+        self.guided.set_trajectory(traj)
+        return traj
+
+    def land(self) -> None:
+        """Switch to LAND."""
+        self.set_mode(LandMode.number)
+
+    def reference(self) -> TrajectorySetpoint:
+        return self.ref

@@ -1,0 +1,141 @@
+"""One scheduler table: every task with its rate and time budget, run in data-flow order.
+
+As ArduPilot's AP_Scheduler, a main loop runs at a fixed rate (400 Hz) and every other
+task runs at an integer divisor of it. Rates are checked when the scheduler is built;
+a rate that does not divide the main rate is an error, not a silent rounding. Each
+task's cost is measured with the HAL's CPU-time counter (not the simulated clock,
+which stands still during a lock-step tick) and an overrun of its budget is counted.
+Slow tasks are spread over phases so that they do not all land on the same tick.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+
+class SchedulerError(ValueError):
+    """The scheduler table is inconsistent (a rate that does not divide the main rate, ...)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """One row of the scheduler table: name, callable, rate (Hz), time budget (µs)."""
+
+    name: str
+    fn: Callable[[], None]
+    rate_hz: int
+    budget_us: int
+
+
+@dataclass(slots=True)
+class TaskStats:
+    """Run count, total and worst cost (µs) and overruns of one task."""
+
+    runs: int = 0
+    total_us: float = 0.0
+    max_us: float = 0.0
+    overruns: int = 0
+    errors: int = 0
+    last_error: str = ""
+
+    @property
+    def mean_us(self) -> float:
+        return self.total_us / self.runs if self.runs else 0.0
+
+
+@dataclass(slots=True)
+class _Slot:
+    task: Task
+    divisor: int
+    phase: int
+    stats: TaskStats = field(default_factory=TaskStats)
+
+
+class Scheduler:
+    """Runs a table of tasks at integer divisors of ``main_rate_hz``.
+
+    ``cpu_us`` is a monotonic CPU-time counter (µs, any origin) used only to measure
+    task cost. A task that raises is counted and reported through ``on_error``; the
+    loop itself never lets an exception escape (the vehicle must keep flying).
+    """
+
+    def __init__(
+        self,
+        main_rate_hz: int,
+        tasks: list[Task],
+        cpu_us: Callable[[], float],
+        on_error: Callable[[str, Exception], None] | None = None,
+    ) -> None:
+        if main_rate_hz <= 0:
+            raise SchedulerError(f"main rate must be positive, got {main_rate_hz}")
+        self.main_rate_hz = main_rate_hz
+        self._cpu_us = cpu_us
+        self._on_error = on_error
+        self._slots: list[_Slot] = []
+        names: set[str] = set()
+        phase_load: dict[int, list[int]] = {}
+        for task in tasks:
+            if task.name in names:
+                raise SchedulerError(f"task {task.name!r} appears twice in the table")
+            names.add(task.name)
+            if task.rate_hz <= 0 or task.rate_hz > main_rate_hz or main_rate_hz % task.rate_hz:
+                raise SchedulerError(
+                    f"task {task.name!r}: rate {task.rate_hz} Hz must divide the main rate {main_rate_hz} Hz"
+                )
+            if task.budget_us <= 0:
+                raise SchedulerError(f"task {task.name!r}: budget must be positive")
+            div = main_rate_hz // task.rate_hz
+            # Put slow tasks on the least loaded phase of their period.
+            load = phase_load.setdefault(div, [0] * div)
+            phase = min(range(div), key=lambda k: load[k]) if div > 1 else 0
+            load[phase] += 1
+            self._slots.append(_Slot(task, div, phase))
+        self.tick_count = 0
+        self.loop_overruns = 0
+        self._period_us = 1_000_000 / main_rate_hz
+
+    @property
+    def tasks(self) -> list[Task]:
+        return [s.task for s in self._slots]
+
+    def stats(self) -> dict[str, TaskStats]:
+        return {s.task.name: s.stats for s in self._slots}
+
+    def tick(self) -> None:
+        """Run the tasks due on this tick, in table order."""
+        n = self.tick_count
+        cpu = self._cpu_us
+        t_loop = cpu()
+        for slot in self._slots:
+            if slot.divisor != 1 and n % slot.divisor != slot.phase:
+                continue
+            t0 = cpu()
+            try:
+                slot.task.fn()
+            except Exception as err:  # the loop must survive a faulty task
+                slot.stats.errors += 1
+                slot.stats.last_error = repr(err)
+                if self._on_error is not None:
+                    self._on_error(slot.task.name, err)
+            dt = cpu() - t0
+            st = slot.stats
+            st.runs += 1
+            st.total_us += dt
+            if dt > st.max_us:
+                st.max_us = dt
+            if dt > slot.task.budget_us:
+                st.overruns += 1
+        if cpu() - t_loop > self._period_us:
+            self.loop_overruns += 1
+        self.tick_count = n + 1
+
+    def table_text(self) -> str:
+        """The table with measured costs, as a Markdown table."""
+        rows = ["| task | rate Hz | budget µs | runs | mean µs | max µs | overruns | errors |",
+                "|---|---|---|---|---|---|---|---|"]
+        for s in self._slots:
+            st = s.stats
+            rows.append(f"| {s.task.name} | {s.task.rate_hz} | {s.task.budget_us} | {st.runs} | "
+                        f"{st.mean_us:.1f} | {st.max_us:.1f} | {st.overruns} | {st.errors} |")
+        return "\n".join(rows)

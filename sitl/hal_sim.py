@@ -1,0 +1,141 @@
+"""The FCU's HAL implemented on the simulator: clock, sensors, outputs, storage, link.
+
+The FCU sees only what a board would: sensor samples (with their noise and delays),
+the clock, and where its PWM outputs go. ``truth_state`` is the one SITL-only extra
+(for AHRS_EKF_TYPE 10 and for benchmarks).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, MagSample, VehicleState
+from sitl.physics import QuadPhysics
+
+
+class FileStorage:
+    """Named blobs in a directory, replaced atomically (write temp, fsync, rename)."""
+
+    def __init__(self, directory: str | Path) -> None:
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def storage_read(self, name: str) -> bytes | None:
+        path = self.dir / name
+        try:
+            return path.read_bytes()
+        except FileNotFoundError:
+            return None
+
+    def storage_write(self, name: str, data: bytes) -> None:
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=self.dir)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.dir / name)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+class MemoryStorage:
+    """Storage that forgets at exit (the default for benchmarks and tests)."""
+
+    def __init__(self) -> None:
+        self._blobs: dict[str, bytes] = {}
+
+    def storage_read(self, name: str) -> bytes | None:
+        return self._blobs.get(name)
+
+    def storage_write(self, name: str, data: bytes) -> None:
+        self._blobs[name] = bytes(data)
+
+
+class SimHal:
+    """HAL over a :class:`QuadPhysics` world and an optional sensor suite.
+
+    ``sensors`` is a :class:`sitl.sensors.SensorSuite` (or None for a truth-only run:
+    every ``read_*`` then returns None).
+    """
+
+    def __init__(self, physics: QuadPhysics, sensors=None, storage=None) -> None:
+        self.physics = physics
+        self.sensors = sensors
+        self.storage = storage if storage is not None else MemoryStorage()
+        self.servo_pwm: dict[int, int] = {}
+        self.motor_pwm: tuple[int, ...] = (physics.af.pwm_min_us,) * 4
+        self._rx = bytearray()
+        self.tx = bytearray()
+        self._last_imu_us = 0
+        self._battery: BatterySample | None = None
+
+    # clock
+    def now_us(self) -> int:
+        return self.physics.t_us
+
+    def cpu_time_us(self) -> float:
+        return time.perf_counter_ns() * 1e-3
+
+    # sensors
+    def read_imu(self) -> ImuSample | None:
+        if self.sensors is None:
+            return None
+        now = self.physics.t_us
+        dt = now - self._last_imu_us
+        self._last_imu_us = now
+        return self.sensors.imu(self.physics.truth(), dt if dt > 0 else 2500)
+
+    def read_gnss(self) -> GnssSample | None:
+        return None if self.sensors is None else self.sensors.pop_gnss()
+
+    def read_baro(self) -> BaroSample | None:
+        return None if self.sensors is None else self.sensors.pop_baro()
+
+    def read_mag(self) -> MagSample | None:
+        return None if self.sensors is None else self.sensors.pop_mag()
+
+    def read_battery(self) -> BatterySample | None:
+        b, self._battery = self._battery, None
+        return b
+
+    def set_battery(self, sample: BatterySample) -> None:
+        """Called by the runner when the battery model has a new sample."""
+        self._battery = sample
+
+    # outputs
+    def write_motors(self, pwm_us: Sequence[int]) -> None:
+        self.motor_pwm = tuple(pwm_us)
+        self.physics.set_pwm(self.motor_pwm)
+
+    def write_servos(self, pwm_us: Mapping[int, int]) -> None:
+        self.servo_pwm.update(pwm_us)
+
+    # storage
+    def storage_read(self, name: str) -> bytes | None:
+        return self.storage.storage_read(name)
+
+    def storage_write(self, name: str, data: bytes) -> None:
+        self.storage.storage_write(name, data)
+
+    # link
+    def link_read(self, max_bytes: int) -> bytes:
+        data = bytes(self._rx[:max_bytes])
+        del self._rx[:max_bytes]
+        return data
+
+    def link_write(self, data: bytes) -> None:
+        self.tx += data
+
+    def link_feed(self, data: bytes) -> None:
+        """Bytes from the GCS side (the runner's transport calls this)."""
+        self._rx += data
+
+    # simulation only
+    def truth_state(self) -> VehicleState | None:
+        return self.physics.truth()

@@ -1,0 +1,174 @@
+"""PyBullet rigid-body world for the vehicle: rotors with motor lag, drag, wind, ground.
+
+The simulator sees only PWM pulse widths (µs) from the FCU and decides everything
+else itself. Each physics step (1 kHz by default):
+
+1. rotor speed follows its command ω_cmd = ω_max · (pwm − pwm_min)/(pwm_max − pwm_min)
+   with a first-order lag, discretised exactly (a = exp(−dt/τ));
+2. thrust k_F ω² and yaw torque k_M ω² per rotor give one body force and torque,
+   body drag (quadratic + linear, per body axis, against the air-relative velocity)
+   is added, and both are applied in the world frame at the body origin (PyBullet's
+   LINK_FRAME torque on a base is unreliable across versions, so we rotate ourselves);
+3. PyBullet steps; pose and velocity are read once and cached for the sensors.
+
+PyBullet's default link damping (0.04 linear and angular) is set to zero: drag is
+modelled here, explicitly. Real-time simulation is off; time advances only by step().
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pybullet as pb
+
+from fcu.geometry import quat_rotate, quat_rotate_inv
+from fcu.messages import Vec3, VehicleState
+from sitl.airframe import M300, Airframe
+from sitl.frames import enu_to_ned, flu_to_frd, pb_quat_to_ned_frd
+from sitl.vehicle_urdf import asset_path
+
+
+@dataclass(frozen=True, slots=True)
+class PhysicsConfig:
+    """Simulation settings: step (µs), start pose (ENU, m; yaw rad), payload, wind (ENU, m/s), GUI."""
+
+    step_us: int = 1000
+    start_enu_m: Vec3 = (0.0, 0.0, 0.0)
+    start_yaw_enu_rad: float = 0.0
+    payload: bool = True
+    wind_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
+    gui: bool = False
+    solver_iterations: int = 10
+
+
+class QuadPhysics:
+    """One PyBullet client holding the ground plane and the vehicle."""
+
+    def __init__(self, cfg: PhysicsConfig = PhysicsConfig(), airframe: Airframe = M300,
+                 urdf_path: str | None = None) -> None:
+        self.cfg = cfg
+        self.af = airframe
+        self.client = pb.connect(pb.GUI if cfg.gui else pb.DIRECT)
+        c = self.client
+        self.dt = cfg.step_us * 1e-6
+        pb.setTimeStep(self.dt, physicsClientId=c)
+        pb.setGravity(0.0, 0.0, -9.80665, physicsClientId=c)
+        pb.setRealTimeSimulation(0, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, physicsClientId=c)
+        plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        self.ground = pb.createMultiBody(0, plane, physicsClientId=c)
+        pb.changeDynamics(self.ground, -1, lateralFriction=0.8, physicsClientId=c)
+        # The vehicle rests on its feet: body origin above the ground by the gear height.
+        rest_z = -airframe.gear_foot_z_m + airframe.gear_foot_radius_m
+        x0, y0, z0 = cfg.start_enu_m
+        orn = pb.getQuaternionFromEuler((0.0, 0.0, cfg.start_yaw_enu_rad))
+        path = urdf_path or str(asset_path(cfg.payload))
+        self.body = pb.loadURDF(path, (x0, y0, z0 + rest_z), orn, useFixedBase=False,
+                                flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        self.rest_height_m = rest_z
+        for link in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
+            pb.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        pb.changeDynamics(self.body, -1, lateralFriction=0.8, physicsClientId=c)
+
+        self.t_us = 0
+        self.omega = [0.0, 0.0, 0.0, 0.0]
+        self.pwm = [airframe.pwm_min_us] * 4
+        self._lag = math.exp(-self.dt / airframe.motor_time_constant_s)
+        self._rotors = airframe.rotor_positions_frd()
+        self.wind_enu_m_s = cfg.wind_enu_m_s
+        self.external_force_enu_n: Vec3 = (0.0, 0.0, 0.0)
+        self._read_state()
+        self._vel_prev = self.vel_enu
+        self.accel_enu: Vec3 = (0.0, 0.0, 0.0)
+        self.rotor_thrust_n = (0.0, 0.0, 0.0, 0.0)
+
+    def close(self) -> None:
+        if pb.isConnected(self.client):
+            pb.disconnect(self.client)
+
+    def _read_state(self) -> None:
+        c = self.client
+        pos, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        lin, ang = pb.getBaseVelocity(self.body, physicsClientId=c)
+        self.pos_enu = pos
+        self.orn_xyzw = orn
+        self.vel_enu = lin
+        self.angvel_enu = ang
+
+    def set_pwm(self, pwm_us: list[int] | tuple[int, ...]) -> None:
+        """Latch the FCU's motor outputs (µs), clamped to the ESC's range."""
+        lo, hi = self.af.pwm_min_us, self.af.pwm_max_us
+        self.pwm = [lo if p < lo else hi if p > hi else p for p in pwm_us]
+
+    def step(self) -> None:
+        """Advance the world by one physics step."""
+        af = self.af
+        lag = self._lag
+        span = 1.0 / (af.pwm_max_us - af.pwm_min_us)
+        wmax = af.omega_max_rad_s
+        kf = af.k_f
+        om = self.omega
+        fz = tx = ty = tz = 0.0
+        thrusts = []
+        for i, (rx, ry, _rz, ys) in enumerate(self._rotors):
+            cmd = wmax * (self.pwm[i] - af.pwm_min_us) * span
+            w = cmd + (om[i] - cmd) * lag
+            om[i] = w
+            f = kf * w * w
+            thrusts.append(f)
+            fz += f
+            tx -= ry * f
+            ty += rx * f
+            tz += ys * af.yaw_coef_m * f
+        self.rotor_thrust_n = tuple(thrusts)
+        # Body FRD wrench -> FLU -> world ENU.
+        q = self.orn_xyzw
+        q_wxyz = (q[3], q[0], q[1], q[2])
+        vx, vy, vz = self.vel_enu
+        wx, wy, wz = self.wind_enu_m_s
+        air_flu = quat_rotate_inv(q_wxyz, (vx - wx, vy - wy, vz - wz))
+        cq, cl = af.drag_quad_n_per_m2s2, af.drag_lin_n_per_m_s
+        drag = tuple(-(cq[k] * abs(air_flu[k]) + cl[k]) * air_flu[k] for k in range(3))
+        f_flu = (drag[0], drag[1], fz + drag[2])
+        f_w = quat_rotate(q_wxyz, f_flu)
+        ex = self.external_force_enu_n
+        f_w = (f_w[0] + ex[0], f_w[1] + ex[1], f_w[2] + ex[2])
+        t_w = quat_rotate(q_wxyz, (tx, -ty, -tz))
+        c = self.client
+        pb.applyExternalForce(self.body, -1, f_w, self.pos_enu, pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalTorque(self.body, -1, t_w, pb.WORLD_FRAME, physicsClientId=c)
+        pb.stepSimulation(physicsClientId=c)
+        self.t_us += self.cfg.step_us
+        self._read_state()
+        v0, v1 = self._vel_prev, self.vel_enu
+        inv = 1.0 / self.dt
+        self.accel_enu = ((v1[0] - v0[0]) * inv, (v1[1] - v0[1]) * inv, (v1[2] - v0[2]) * inv)
+        self._vel_prev = v1
+
+    def truth(self) -> VehicleState:
+        """The true state at the body origin in the FCU's frames (NED about the world origin, FRD)."""
+        q = self.orn_xyzw
+        q_wxyz = (q[3], q[0], q[1], q[2])
+        rate_flu = quat_rotate_inv(q_wxyz, self.angvel_enu)
+        return VehicleState(
+            self.t_us,
+            enu_to_ned(self.pos_enu),
+            enu_to_ned(self.vel_enu),
+            enu_to_ned(self.accel_enu),
+            pb_quat_to_ned_frd(q),
+            flu_to_frd(rate_flu),
+        )
+
+    def total_mass_kg(self) -> float:
+        c = self.client
+        m = pb.getDynamicsInfo(self.body, -1, physicsClientId=c)[0]
+        for link in range(pb.getNumJoints(self.body, physicsClientId=c)):
+            m += pb.getDynamicsInfo(self.body, link, physicsClientId=c)[0]
+        return m
+
+    def electrical_current_a(self, voltage_v: float, efficiency: float = 0.7) -> float:
+        """Battery current (A) drawn by the rotors: aerodynamic power k_M ω³ over efficiency and voltage."""
+        km = self.af.k_m
+        p = sum(km * w * w * w for w in self.omega)
+        return p / (efficiency * max(voltage_v, 1.0))
