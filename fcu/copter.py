@@ -373,8 +373,8 @@ class Copter:
 
     def takeoff(self, alt_m: float) -> None:
         """GUIDED take-off to ``alt_m`` above the current position; needs armed on the ground."""
-        if not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
-            raise CommandError(f"take-off altitude {alt_m} m must be within 0.5 … 500 m")
+        if not (math.isfinite(alt_m) and 0.1 <= alt_m <= 500.0):
+            raise CommandError(f"take-off altitude {alt_m} m must be within 0.1 … 500 m")
         if not self.armed:
             raise CommandError("take-off refused: not armed")
         if self.mode is not self.guided:

@@ -176,6 +176,6 @@ def wrap_pi(a: float) -> float:
 
 def tilt_angle(q: Quat) -> float:
     """Angle between body down axis and world down axis, rad."""
-    w, x, y, z = q
+    x, y = q[1], q[2]
     c = 1.0 - 2.0 * (x * x + y * y)
     return math.acos(max(-1.0, min(1.0, c)))

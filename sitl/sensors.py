@@ -517,7 +517,7 @@ class GnssModel:
         t = truth.t_us
         dh, dv = cfg.drift_h, cfg.drift_v
         if self._last_t_us is None:
-            d = (dh * n[3], dh * n[4], dv * n[5])
+            d = (0.0, 0.0, 0.0)
         else:
             dt = (t - self._last_t_us) * S_PER_US
             tau = cfg.drift_tc

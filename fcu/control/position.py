@@ -47,6 +47,9 @@ class PosControlParams:
     vel_z_imax: float = param("PSC_VELZ_IMAX", 5.0, "m/s²", 0.0, 10.0, "Vertical velocity integrator limit.")
     vel_z_fltd: float = param("PSC_VELZ_FLTD", 8.0, "Hz", 0.0, 200.0,
                               "Vertical velocity derivative filter corner (N = 2π·f).")
+    ff_lead: float = param("PSC_FF_LEAD", 0.05, "s", 0.0, 0.5,
+                           "Lead of the acceleration feed-forward (a + lead·jerk) that cancels the rotor-speed lag; "
+                           "set to the motor time constant.")
     angle_max: float = param("ANGLE_MAX", 3000, "cdeg", 1000, 8000, "Largest lean angle in flight.")
     mass: float = param("VEH_MASS", 8.732, "kg", 0.5, 50.0,
                         "Take-off mass used to turn acceleration into thrust (airframe + arm + package).")
@@ -64,11 +67,11 @@ POS_RESET = PosState()
 
 
 def _gains_xy(p: PosControlParams) -> PidGains:
-    return PidGains(p.vel_xy_p, p.vel_xy_i, p.vel_xy_d, 2.0 * math.pi * p.vel_xy_fltd, p.vel_xy_imax, True)
+    return PidGains(p.vel_xy_p, p.vel_xy_i, p.vel_xy_d, 2.0 * math.pi * p.vel_xy_fltd, p.vel_xy_imax, False)
 
 
 def _gains_z(p: PosControlParams) -> PidGains:
-    return PidGains(p.vel_z_p, p.vel_z_i, p.vel_z_d, 2.0 * math.pi * p.vel_z_fltd, p.vel_z_imax, True)
+    return PidGains(p.vel_z_p, p.vel_z_i, p.vel_z_d, 2.0 * math.pi * p.vel_z_fltd, p.vel_z_imax, False)
 
 
 def position_step(
@@ -111,7 +114,7 @@ def position_step(
         sn = sn._replace(integ=s.vn.integ)
         se = se._replace(integ=s.ve.integ)
 
-    att = thrust_vector_to_attitude(p.mass, (an, ae, ad), ref, est, tilt_max)
+    att = thrust_vector_to_attitude(p.mass, (an, ae, ad), ref, est, tilt_max, p.ff_lead)
     return att, PosState(sn, se, sd)
 
 
@@ -121,8 +124,15 @@ def thrust_vector_to_attitude(
     ref: TrajectorySetpoint,
     est: VehicleState,
     tilt_max_rad: float,
+    lead_s: float = 0.0,
 ) -> AttitudeSetpoint:
-    """Acceleration demand (NED, m/s²) -> attitude quaternion, thrust (N) and body-rate feed-forward."""
+    """Acceleration demand (NED, m/s²) -> attitude quaternion, thrust (N) and body-rate feed-forward.
+
+    ``lead_s`` leads the collective thrust by lead·jerk (along the thrust axis) to cancel
+    the rotor-speed lag: a first-order lag of time constant τ turns a + τ·j back into a.
+    The thrust direction needs no lead; the jerk's body-rate feed-forward already turns
+    the vehicle ahead of the acceleration.
+    """
     # Specific force the rotors must provide: a − g (NED, m/s²); body z points opposite to it.
     fx, fy, fz = accel_cmd_ned[0], accel_cmd_ned[1], accel_cmd_ned[2] - GRAVITY_M_S2
     if fz > -_MIN_SPECIFIC_THRUST_M_S2:
@@ -147,8 +157,9 @@ def thrust_vector_to_attitude(
     # Collective thrust: the demanded specific force projected on the current thrust axis.
     w, x, y, z = est.att_q
     zb_now = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-    thrust = mass_kg * max(0.0, -(fx * zb_now[0] + fy * zb_now[1] + fz * zb_now[2]))
-
     j = ref.jerk_ned_m_s3
+    lx, ly, lz = fx + lead_s * j[0], fy + lead_s * j[1], fz + lead_s * j[2]
+    thrust = mass_kg * max(0.0, -(lx * zb_now[0] + ly * zb_now[1] + lz * zb_now[2]))
+
     rate_ff = (dot3(j, yb) / c, -dot3(j, xb) / c, ref.yaw_rate_rad_s * zb[2])
     return AttitudeSetpoint(est.t_us, q_d, thrust, rate_ff)

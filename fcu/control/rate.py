@@ -67,11 +67,11 @@ def rate_step(
     wx, wy, wz = est.rate_frd_rad_s
     cx, cy, cz = sp.rate_frd_rad_s
     two_pi = 2.0 * math.pi
-    ax, sr = pid_step(PidGains(prm.rll_p, prm.rll_i, prm.rll_d, two_pi * prm.rll_fltd, prm.rll_imax, True),
+    ax, sr = pid_step(PidGains(prm.rll_p, prm.rll_i, prm.rll_d, two_pi * prm.rll_fltd, prm.rll_imax, False),
                       s.r, cx, wx, dt, sat.roll_pos, sat.roll_neg)
-    ay, sp_ = pid_step(PidGains(prm.pit_p, prm.pit_i, prm.pit_d, two_pi * prm.pit_fltd, prm.pit_imax, True),
+    ay, sp_ = pid_step(PidGains(prm.pit_p, prm.pit_i, prm.pit_d, two_pi * prm.pit_fltd, prm.pit_imax, False),
                        s.p, cy, wy, dt, sat.pitch_pos, sat.pitch_neg)
-    az, sy = pid_step(PidGains(prm.yaw_p, prm.yaw_i, prm.yaw_d, two_pi * prm.yaw_fltd, prm.yaw_imax, True),
+    az, sy = pid_step(PidGains(prm.yaw_p, prm.yaw_i, prm.yaw_d, two_pi * prm.yaw_fltd, prm.yaw_imax, False),
                       s.y, cz, wz, dt, sat.yaw_pos, sat.yaw_neg)
     ixx, iyy, izz = prm.ixx, prm.iyy, prm.izz
     # τ = J α + ω × J ω (diagonal J)

@@ -1,0 +1,57 @@
+"""Shared helpers of the benchmark scripts: delivery path, atomic writes, docs/benchmarks.md sections."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH_DOC = ROOT / "docs" / "benchmarks.md"
+
+# MathWorks "Quadcopter Payload Delivery" example, path 1: x/y horizontal (x east, y north), z up (m).
+DELIVERY_PATH_1 = ((-2.0, -2.0, 0.14), (-2.0, -2.0, 6.0), (0.0, 0.0, 6.0), (2.0, 0.0, 6.0), (5.0, 0.0, 0.14))
+
+_HEADER = """# Benchmarks
+
+Every figure on this page is written by a script under `bench/`; rerun the command given with each
+section to reproduce it. Tests check behaviour; speed and accuracy are measured here.
+"""
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so readers see the old or the new file, never a partial one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def update_doc_section(key: str, markdown: str) -> None:
+    """Replace (or append) the section tagged ``key`` in docs/benchmarks.md."""
+    start, end = f"<!-- bench:{key} -->", f"<!-- /bench:{key} -->"
+    text = BENCH_DOC.read_text() if BENCH_DOC.exists() else _HEADER
+    block = f"{start}\n{markdown.rstrip()}\n{end}"
+    if start in text and end in text:
+        head, rest = text.split(start, 1)
+        _, tail = rest.split(end, 1)
+        text = head + block + tail
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    atomic_write_text(BENCH_DOC, text)
+
+
+def machine_note() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def print_json(obj: dict) -> None:
+    """The last stdout line of every benchmark is its JSON result."""
+    print(json.dumps(obj, sort_keys=False))

@@ -1,0 +1,88 @@
+"""Tracking benchmark: fly the delivery path and report per-axis RMS and max error.
+
+    python bench/tracking.py --controller pid --payload --json
+
+Prints a JSON object as the last stdout line, writes plots to --out, and updates
+docs/benchmarks.md. The paper's single-loop PID reached 0.037 / 0.037 / 0.012 m RMS
+(X / Y / Z) with the package (arm-quadcopter-delivery-paper, table "RMS Errors").
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section  # noqa: E402
+from gcs_tools.report import plot_tracking, write_summary  # noqa: E402
+from sitl.scenarios import DeliveryConfig, fly_path  # noqa: E402
+
+PAPER_RMS_M = {True: {"x": 0.037, "y": 0.037, "z": 0.012}, False: {"x": 0.038, "y": 0.038, "z": 0.011}}
+CONTROLLERS = ("pid",)
+
+
+def run(controller: str, payload: bool, seed: int, sensors: bool) -> dict:
+    if controller not in CONTROLLERS:
+        raise SystemExit(f"unknown controller {controller!r}; available: {', '.join(CONTROLLERS)}")
+    t0 = time.perf_counter()
+    rec, sim = fly_path(DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=payload, sensors=sensors, seed=seed))
+    wall = time.perf_counter() - t0
+    rms, mx = rec.rms(), rec.max_abs()
+    result = {
+        "controller": controller,
+        "payload": payload,
+        "estimator": sim.fcu.estimator.name,
+        "rms_m": {k: round(v, 5) for k, v in rms.items()},
+        "max_m": {k: round(v, 5) for k, v in mx.items()},
+        "paper_rms_m": PAPER_RMS_M[payload],
+        "path_s": round(sum(rec.scored) / 400.0, 2),
+        "sim_s": round(sim.t_us * 1e-6, 2),
+        "wall_s": round(wall, 2),
+        "seed": seed,
+    }
+    sim.close()
+    return result, rec
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--controller", default="pid", choices=CONTROLLERS)
+    ap.add_argument("--payload", action="store_true", help="carry the arm and package (2.432 kg)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-sensors", action="store_true", help="skip the sensor models (truth needs none)")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "tracking")
+    ap.add_argument("--json", action="store_true", help="print the JSON result as the last line")
+    ap.add_argument("--no-doc", action="store_true", help="do not update docs/benchmarks.md")
+    args = ap.parse_args(argv)
+    result, rec = run(args.controller, args.payload, args.seed, not args.no_sensors)
+    tag = f"{args.controller}_{'payload' if args.payload else 'nopayload'}"
+    title = f"Delivery path 1, {args.controller.upper()}, {'with' if args.payload else 'without'} payload"
+    images = plot_tracking(rec, args.out, title, stem=tag)
+    write_summary(args.out, title, result, images)
+    if not args.no_doc:
+        r, m, pp = result["rms_m"], result["max_m"], result["paper_rms_m"]
+        update_doc_section(f"tracking:{tag}", "\n".join([
+            f"## Tracking: {title}",
+            "",
+            f"`python bench/tracking.py --controller {args.controller}{' --payload' if args.payload else ''} --json`"
+            f" (estimator: {result['estimator']}, seed {args.seed}; {machine_note()})",
+            "",
+            "| axis | RMS (m) | max (m) | paper PID RMS (m) | better by |",
+            "|---|---|---|---|---|",
+            *[f"| {a} | {r[a]:.4f} | {m[a]:.4f} | {pp[a]:.3f} | {pp[a] / max(r[a], 1e-9):.1f}× |" for a in "xyz"],
+            "",
+            f"Path flown in {result['path_s']} s at ≤ 1 m/s; plots: `out/tracking/{tag}_path.png`, "
+            f"`out/tracking/{tag}_error.png`.",
+        ]))
+    if args.json:
+        print_json(result)
+    else:
+        print(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

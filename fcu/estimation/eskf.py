@@ -1,0 +1,1094 @@
+"""15-state error-state Kalman filter (ESKF): a strapdown INS aided by GNSS, baro and compass.
+
+Reference: J. Solà, "Quaternion kinematics for the error-state Kalman filter",
+arXiv:1711.02508, 2017 — cited as [Solà §x.y]. The filter follows its §5 (IMU-driven
+kinematics, local/body-frame attitude error) and §6 (correction, injection, reset).
+
+States
+------
+Nominal (plain floats, propagated every IMU sample): position p (m, NED), velocity v
+(m/s, NED), attitude q (body FRD -> NED, Hamilton, (w, x, y, z)), gyro bias b_g (rad/s,
+FRD) and accelerometer bias b_a (m/s², FRD). Error state (15, order of
+:data:`ERROR_STATE_NAMES`): δp, δv, δθ (body-frame rotation error, q_true = q ⊗ Exp(δθ)),
+δb_g, δb_a, with covariance ``P`` (numpy 15x15).
+
+Delayed-state handling (choice and why)
+---------------------------------------
+GNSS arrives 0.1–0.2 s after its time of validity. The filter uses the *delayed fusion
+time horizon* of ArduPilot EKF3 and PX4 EKF2: IMU samples wait in a FIFO and the filter
+(nominal state and covariance) runs ``EK3_GPS_DELAY`` behind the newest IMU sample, so
+every measurement (GNSS, baro, mag) is fused in time order at its own time of validity
+with a consistent covariance — no cross-covariances between past and present states are
+needed, and the estimate at the horizon is a plain Kalman filter (that is what the NEES
+test checks). The state the controllers fly on is produced by an *output predictor*: a
+second strapdown integration at the present time with the filter's bias estimates, pulled
+toward the delayed filter by a complementary filter (attitude gain 0.5/delay per second,
+position/velocity time constant ``EK3_TAU_OUTPUT``; the idea of EKF3's
+``calcOutputStates``). Position/velocity corrections shift the whole output history, kept
+O(1) by storing history relative to a running correction sum. A sample whose validity is
+already behind the horizon when it arrives (latency > ``EK3_GPS_DELAY``) is fused at the
+horizon with its position advanced by the estimated velocity times the lateness.
+
+Covariance prediction runs every ``EK3_COV_DIV`` IMU samples from the accumulated
+world-frame delta velocity and the attitude change over the interval (the exact
+composition of [Solà §5.4.3]'s per-sample Jacobians to first order in the interval), and
+is always brought up to date before a measurement is fused.
+
+Measurements
+------------
+- GNSS horizontal position and 3-D velocity (height too when ``EK3_SRC1_POSZ`` = GPS);
+  noise is the receiver's reported accuracy floored by the ``*_M_NSE`` parameters.
+- Baro height (``BaroSample.alt_m``, up = -p_D) when ``EK3_SRC1_POSZ`` = Baro.
+- Compass: yaw from the body field rotated by the current attitude (tilt-compensated),
+  minus ``COMPASS_DEC``, fused as a 321-yaw measurement.
+
+Updates use the Joseph form [Solà §6.1], then injection and the reset with its attitude
+Jacobian G = I - [½δθ]× [Solà §6.2-6.3.1]. Innovation gates are in ArduPilot's
+convention: the parameter is the gate in standard deviations × 100 (500 = 5σ); test
+ratio = innovation² / (gate² · S), a group is rejected when its largest ratio exceeds 1.
+
+Pure: no clock reads and no I/O; every timeout uses sample timestamps (µs).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from fcu.estimation.interface import (
+    EKF_ATTITUDE,
+    EKF_CONST_POS_MODE,
+    EKF_GPS_GLITCHING,
+    EKF_POS_HORIZ_ABS,
+    EKF_POS_HORIZ_REL,
+    EKF_POS_VERT_ABS,
+    EKF_PRED_POS_HORIZ_ABS,
+    EKF_PRED_POS_HORIZ_REL,
+    EKF_UNINITIALIZED,
+    EKF_VELOCITY_HORIZ,
+    EKF_VELOCITY_VERT,
+    EstimatorHealth,
+    SensorInputs,
+)
+from fcu.geometry import (
+    is_finite3,
+    quat_conj,
+    quat_from_euler,
+    quat_from_rotvec,
+    quat_mul,
+    quat_normalize,
+    quat_rotate,
+    quat_to_dcm,
+    quat_to_euler,
+    quat_to_rotvec,
+    wrap_pi,
+)
+from fcu.messages import BaroSample, GnssSample, ImuSample, MagSample, Quat, Vec3, VehicleState
+from fcu.params import param
+
+# --------------------------------------------------------------------------------------
+# Constants (units in the names)
+# --------------------------------------------------------------------------------------
+GRAVITY_M_S2 = 9.80665  # standard gravity (CGPM 1901), m/s²; gravity vector (0, 0, g) NED
+
+N_STATES = 15
+IDX_POS, IDX_VEL, IDX_ATT, IDX_GBIAS, IDX_ABIAS = 0, 3, 6, 9, 12
+ERROR_STATE_NAMES: tuple[str, ...] = (
+    "dpos_n_m", "dpos_e_m", "dpos_d_m",
+    "dvel_n_m_s", "dvel_e_m_s", "dvel_d_m_s",
+    "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad",
+    "dgbias_x_rad_s", "dgbias_y_rad_s", "dgbias_z_rad_s",
+    "dabias_x_m_s2", "dabias_y_m_s2", "dabias_z_m_s2",
+)
+
+HGT_SOURCE_BARO = 1  # EK3_SRC1_POSZ value (ArduPilot numbering)
+HGT_SOURCE_GPS = 3
+
+# IMU sample guards
+IMU_DT_MIN_US = 100  # shortest plausible integration interval, µs (10 kHz)
+IMU_DT_MAX_US = 20_000  # longest interval integrated in one step, µs (a gap beyond is clamped)
+IMU_TIMEOUT_US = 100_000  # no IMU for this long (tick clock) -> health reports nothing valid, µs
+IMU_BUFFER_MAX = 400  # IMU FIFO bound (1 s at 400 Hz); beyond it the oldest is processed anyway
+
+# Measurement queues (samples waiting for the fusion horizon)
+GNSS_QUEUE_LEN = 32
+BARO_QUEUE_LEN = 128
+MAG_QUEUE_LEN = 128
+MEAS_MAX_LATE_US = 500_000  # sample older than horizon by more than this is dropped, µs
+MEAS_MAX_FUTURE_US = 50_000  # sample stamped this far after the tick time is dropped, µs
+
+# Alignment
+ALIGN_ACCEL_TOL_FRAC = 0.1  # |mean specific force| must be within 10 % of g to align
+ALIGN_MAX_RATE_RAD_S = 0.1  # mean |gyro| above this means "moving", alignment restarts, rad/s
+INIT_TILT_STD_RAD = 0.03  # roll/pitch σ after levelling (covers ~0.3 m/s² accel bias), rad
+INIT_YAW_STD_MIN_RAD = 0.05  # floor on initial yaw σ from the compass (bias, not noise, dominates), rad
+NO_MAG_YAW_STD_RAD = 1.0  # yaw σ when no compass was seen during alignment, rad
+# Initial bias uncertainty: PX4 EKF2 defaults EKF2_GBIAS_INIT 0.1 rad/s, EKF2_ABIAS_INIT 0.2 m/s²;
+# the gyro value is tightened to the PX4-SITL IMU turn-on bias (Gazebo imu plugin 0.0087 rad/s) × ~2.
+INIT_GYRO_BIAS_STD_RAD_S = 0.02
+INIT_ACCEL_BIAS_STD_M_S2 = 0.2
+INIT_VEL_STD_NO_GNSS_M_S = 0.5  # vehicle assumed at rest while aligning, m/s
+
+# GNSS handling
+MIN_FIX_TYPE_3D = 3  # MAVLink GPS_FIX_TYPE_3D_FIX
+GNSS_HGT_NOISE_RATIO = 1.5  # vertical GNSS error is ~1.5x horizontal (typical receiver spec)
+GNSS_TIMEOUT_US = 1_000_000  # no accepted GNSS for this long -> position/velocity flags drop, µs
+# No GNSS *received* for this long -> aiding lost, constant-position mode (PX4 EKF2_NOAID_TOUT 5 s), µs
+AID_LOSS_TIMEOUT_US = 5_000_000
+GLITCH_TIMEOUT_US = 1_000_000  # GNSS rejected continuously this long -> EKF_GPS_GLITCHING, µs
+# Rejected continuously this long -> reset position/velocity to GNSS (ArduPilot EKF3
+# gpsRetryTimeNoTAS_ms = 7000 ms), µs
+GNSS_RESET_TIMEOUT_US = 7_000_000
+HGT_TIMEOUT_US = 1_000_000  # no accepted height for this long -> vertical position flag drops, µs
+HGT_RESET_TIMEOUT_US = 5_000_000  # height rejected continuously this long -> reset to it, µs
+# Constant-position mode: fuse the held position with this σ (PX4 EKF2_NOAID_NOISE default 10 m)
+CONST_POS_NOISE_M = 10.0
+CONST_POS_INTERVAL_US = 200_000  # rate of the synthetic position fusion (5 Hz), µs
+
+# Compass
+MAG_MIN_HORIZ_GAUSS = 0.05  # weaker horizontal field gives no usable heading, gauss
+YAW_MIN_COS2_PITCH = 1e-3  # cos²(pitch) below this (|pitch| > ~88°): 321 yaw undefined, skip
+
+# Output predictor
+OUTPUT_ATT_GAIN = 0.5  # attitude tracking gain × 1/delay (EKF3 calcOutputStates), dimensionless
+
+# Covariance limits
+MAX_VARIANCES = np.array(
+    [1e6] * 3 + [1e4] * 3 + [1.0] * 3 + [INIT_GYRO_BIAS_STD_RAD_S**2] * 3 + [INIT_ACCEL_BIAS_STD_M_S2**2] * 3
+)  # m², (m/s)², rad², (rad/s)², (m/s²)²
+MIN_VARIANCE = 1e-14  # floor on every diagonal element, state units²
+MIN_EIGENVALUE = 1e-14  # eigenvalue floor when P has to be repaired
+
+# Arming thresholds (σ from P)
+ARM_MAX_POS_STD_M = 1.0
+ARM_MAX_HGT_STD_M = 1.5
+ARM_MAX_VEL_STD_M_S = 0.5
+ARM_MAX_TILT_STD_RAD = 0.05
+ARM_MAX_YAW_STD_RAD = 0.15
+ARM_MIN_AIDED_US = 1_000_000  # GNSS-aided for at least this long before arming, µs
+ATT_FLAG_MAX_TILT_STD_RAD = 0.2  # attitude flag drops above this tilt σ, rad
+
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_I3 = np.eye(3)
+
+
+# --------------------------------------------------------------------------------------
+# Parameters
+# --------------------------------------------------------------------------------------
+@dataclass
+class EkfParams:
+    """EK3_* estimator parameters (ArduPilot names; units as noted, some differ from ArduPilot's).
+
+    Noise parameters are continuous-time spectral densities (the IMU datasheet figures),
+    not ArduPilot's per-step σ. Gates follow ArduPilot: σ × 100 (500 means 5σ).
+    """
+
+    gyro_noise: float = param(
+        "EK3_GYRO_P_NSE", 5.0e-4, "rad/s/√Hz", 1e-5, 0.1,
+        "Gyro white-noise density (process noise). PX4-SITL IMU is 3.39e-4; default inflated ~1.5x.")
+    accel_noise: float = param(
+        "EK3_ACC_P_NSE", 6.0e-3, "m/s²/√Hz", 1e-4, 1.0,
+        "Accelerometer white-noise density (process noise). PX4-SITL IMU is 4e-3; default inflated 1.5x.")
+    gyro_bias_noise: float = param(
+        "EK3_GBIAS_P_NSE", 6.0e-5, "rad/s²/√Hz", 1e-7, 1e-2,
+        "Gyro bias random-walk density. PX4-SITL IMU is 3.88e-5; default inflated ~1.5x.")
+    accel_bias_noise: float = param(
+        "EK3_ABIAS_P_NSE", 9.0e-3, "m/s³/√Hz", 1e-6, 0.1,
+        "Accelerometer bias random-walk density. PX4-SITL IMU is 6e-3; default inflated 1.5x.")
+    pos_ne_noise: float = param(
+        "EK3_POSNE_M_NSE", 0.02, "m", 0.01, 10.0,
+        "Lower bound on the GNSS horizontal position σ; the receiver's h_acc is used when larger.")
+    vel_ne_noise: float = param(
+        "EK3_VELNE_M_NSE", 0.05, "m/s", 0.01, 5.0,
+        "Lower bound on the GNSS horizontal velocity σ; the receiver's s_acc is used when larger.")
+    vel_d_noise: float = param(
+        "EK3_VELD_M_NSE", 0.07, "m/s", 0.01, 5.0,
+        "Lower bound on the GNSS vertical velocity σ; the receiver's s_acc is used when larger.")
+    alt_noise: float = param(
+        "EK3_ALT_M_NSE", 0.5, "m", 0.01, 10.0, "Baro height measurement σ.")
+    mag_noise: float = param(
+        "EK3_MAG_M_NSE", 0.05, "gauss", 0.001, 0.5,
+        "Compass field σ; the yaw σ is this over the horizontal field strength.")
+    pos_gate: int = param(
+        "EK3_POS_I_GATE", 500, "σ×100", 100, 1000,
+        "GNSS position innovation gate in standard deviations × 100 (500 = 5σ).", integer=True)
+    vel_gate: int = param(
+        "EK3_VEL_I_GATE", 500, "σ×100", 100, 1000,
+        "GNSS velocity innovation gate in standard deviations × 100 (500 = 5σ).", integer=True)
+    hgt_gate: int = param(
+        "EK3_HGT_I_GATE", 500, "σ×100", 100, 1000,
+        "Height innovation gate in standard deviations × 100 (500 = 5σ).", integer=True)
+    mag_gate: int = param(
+        "EK3_MAG_I_GATE", 300, "σ×100", 100, 1000,
+        "Compass yaw innovation gate in standard deviations × 100 (300 = 3σ).", integer=True)
+    gps_delay_ms: int = param(
+        "EK3_GPS_DELAY", 200, "ms", 0, 500,
+        "Fusion time horizon behind the newest IMU sample (PX4 EKF2_GPS_DELAY analogue; ArduPilot keeps "
+        "GPS_DELAY_MS in the GPS library). Must cover the GNSS latency; samples carry their own validity "
+        "time, so this sizes the delay buffer.", integer=True)
+    mag_declination: float = param(
+        "COMPASS_DEC", 0.0, "rad", -math.pi, math.pi,
+        "Magnetic declination (true north = magnetic heading + declination), as ArduPilot's COMPASS_DEC.")
+    align_ms: int = param(
+        "EK3_ALIGN_MS", 1000, "ms", 100, 5000,
+        "Stationary averaging window for accelerometer levelling and compass heading at start.",
+        integer=True)
+    cov_div: int = param(
+        "EK3_COV_DIV", 4, "", 1, 8,
+        "IMU samples per covariance prediction (4 at 400 Hz = 100 Hz).", integer=True)
+    tau_output: int = param(
+        "EK3_TAU_OUTPUT", 25, "cs", 10, 50,
+        "Time constant with which the present-time output tracks the delayed filter position/velocity.",
+        integer=True)
+    hgt_source: int = param(
+        "EK3_SRC1_POSZ", HGT_SOURCE_BARO, "", 1, 3, "Primary height source.", integer=True,
+        values=((HGT_SOURCE_BARO, "Baro"), (HGT_SOURCE_GPS, "GPS")))
+
+
+@dataclass(slots=True)
+class EskfCounters:
+    """Event counts since construction (telemetry and tests)."""
+
+    imu_nonfinite: int = 0
+    imu_out_of_order: int = 0
+    imu_dt_clamped: int = 0
+    imu_buffer_overflow: int = 0
+    gnss_nonfinite: int = 0
+    baro_nonfinite: int = 0
+    mag_nonfinite: int = 0
+    meas_out_of_order: int = 0
+    meas_stale: int = 0
+    meas_queue_overflow: int = 0
+    gnss_no_fix: int = 0
+    gnss_pos_fused: int = 0
+    gnss_pos_rejected: int = 0
+    gnss_vel_fused: int = 0
+    gnss_vel_rejected: int = 0
+    gnss_resets: int = 0
+    hgt_fused: int = 0
+    hgt_rejected: int = 0
+    hgt_resets: int = 0
+    mag_fused: int = 0
+    mag_rejected: int = 0
+    mag_unusable: int = 0
+    yaw_resets: int = 0
+    align_restarts: int = 0
+    aid_losses: int = 0
+    covariance_repairs: int = 0
+    bad_updates: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class NominalState:
+    """Nominal state at the fusion horizon ``t_us`` (µs): NED m, m/s, quaternion body->NED, biases FRD."""
+
+    t_us: int
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
+    att_q: Quat
+    gyro_bias_rad_s: Vec3
+    accel_bias_m_s2: Vec3
+
+
+# --------------------------------------------------------------------------------------
+# Pure helpers
+# --------------------------------------------------------------------------------------
+def skew(v: Vec3 | np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix [v]× (3x3) with [v]× u = v × u."""
+    return np.array(((0.0, -v[2], v[1]), (v[2], 0.0, -v[0]), (-v[1], v[0], 0.0)))
+
+
+def joseph_update(
+    P: np.ndarray, H: np.ndarray, R: np.ndarray, innovation: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One linear Kalman measurement update in Joseph form [Solà §6.1, eq. for P ← (I-KH)P(I-KH)ᵀ + KRKᵀ].
+
+    P (n x n) prior covariance, H (m x n) measurement Jacobian, R (m x m) measurement
+    covariance, innovation (m,) = z - h(x). Returns (dx (n,), P_post (n x n) symmetrised).
+    """
+    PHt = P @ H.T
+    S = H @ PHt + R
+    K = np.linalg.solve(S, PHt.T).T  # K = P Hᵀ S⁻¹ (S symmetric)
+    IKH = np.eye(P.shape[0]) - K @ H
+    P_post = IKH @ P @ IKH.T + K @ R @ K.T
+    return K @ innovation, 0.5 * (P_post + P_post.T)
+
+
+def _integrate(p: Vec3, v: Vec3, q: Quat, w: Vec3, f: Vec3, dt: float) -> tuple[Vec3, Vec3, Quat, Vec3]:
+    """One strapdown step of the nominal kinematics [Solà §5.4.1].
+
+    w: bias-corrected body rate (rad/s), f: bias-corrected specific force (m/s²), both FRD,
+    taken as interval means over dt (s). The specific force is rotated with the mid-interval
+    attitude, R(q ⊗ Exp(½ w dt)) f ≈ R(q)(f + ½dt·w × f), which removes the first-order
+    sculling-like error of using the start attitude. Returns (p, v, q, a_sf) with a_sf the
+    NED specific force (m/s², without gravity).
+    """
+    hd = 0.5 * dt
+    wx, wy, wz = w
+    fx, fy, fz = f
+    fm = (fx + hd * (wy * fz - wz * fy), fy + hd * (wz * fx - wx * fz), fz + hd * (wx * fy - wy * fx))
+    ax, ay, az = quat_rotate(q, fm)
+    gz = az + GRAVITY_M_S2
+    hdt2 = hd * dt
+    p = (p[0] + v[0] * dt + ax * hdt2, p[1] + v[1] * dt + ay * hdt2, p[2] + v[2] * dt + gz * hdt2)
+    v = (v[0] + ax * dt, v[1] + ay * dt, v[2] + gz * dt)
+    q = quat_normalize(quat_mul(q, quat_from_rotvec((wx * dt, wy * dt, wz * dt))))
+    return p, v, q, (ax, ay, az)
+
+
+def _noise_sigma(reported: float, floor: float) -> float:
+    """Measurement σ: the sensor's reported accuracy, not below ``floor``; floor if unreported."""
+    if math.isfinite(reported) and reported > floor:
+        return reported
+    return floor
+
+
+def _yaw_jacobian_body(q: Quat) -> np.ndarray | None:
+    """∂(321 yaw)/∂δθ (1x3) for the body-frame attitude error; None near pitch ±90°.
+
+    With R' = (I + [δφ]×) R, ψ = atan2(R10, R00) gives ∂ψ/∂δφ = (-R00·R20, -R10·R20, R00²+R10²)/(R00²+R10²)
+    (world-frame error δφ); δφ = R δθ, so H_body = H_world · R.
+    """
+    r = quat_to_dcm(q)
+    d = r[0][0] * r[0][0] + r[1][0] * r[1][0]
+    if d < YAW_MIN_COS2_PITCH:
+        return None
+    hw = np.array((-r[0][0] * r[2][0] / d, -r[1][0] * r[2][0] / d, 1.0))
+    return hw @ np.array(r)
+
+
+def _mag_yaw(roll: float, pitch: float, field_frd: Vec3, declination: float) -> tuple[float, float]:
+    """(yaw (rad), horizontal field (gauss)) from a body field, tilt-compensated with roll/pitch (rad)."""
+    m_level = quat_rotate(quat_from_euler(roll, pitch, 0.0), field_frd)
+    return wrap_pi(declination - math.atan2(m_level[1], m_level[0])), math.hypot(m_level[0], m_level[1])
+
+
+# --------------------------------------------------------------------------------------
+# The filter
+# --------------------------------------------------------------------------------------
+class Eskf:
+    """Error-state EKF implementing :class:`fcu.estimation.interface.Estimator`.
+
+    ``update`` takes one :class:`SensorInputs` per main-loop tick and returns the
+    present-time state from the output predictor. ``filter_state()`` and ``covariance()``
+    give the filter itself at its delayed horizon ``filter_time_us``.
+    """
+
+    name = "eskf"
+    error_state_names: tuple[str, ...] = ERROR_STATE_NAMES
+
+    def __init__(self, params: EkfParams | None = None) -> None:
+        """``params`` is read live every tick (the registry may change it between ticks)."""
+        self.params = params if params is not None else EkfParams()
+        self.counters = EskfCounters()
+        self._aligned = False
+        self._yaw_aligned = False
+        self._tick_us = 0
+        self._last_imu_us: int | None = None
+        # alignment accumulators
+        self._align_t0: int | None = None
+        self._align_n = 0
+        self._align_f = [0.0, 0.0, 0.0]
+        self._align_w = [0.0, 0.0, 0.0]
+        self._align_m = [0.0, 0.0, 0.0]
+        self._align_mn = 0
+        self._last_gnss: GnssSample | None = None
+        self._last_baro: BaroSample | None = None
+        # nominal state at the horizon
+        self._t = 0
+        self._p: Vec3 = _ZERO3
+        self._v: Vec3 = _ZERO3
+        self._q: Quat = (1.0, 0.0, 0.0, 0.0)
+        self._bg: Vec3 = _ZERO3
+        self._ba: Vec3 = _ZERO3
+        self._P = np.zeros((N_STATES, N_STATES))
+        # covariance-prediction accumulators
+        self._acc_T = 0.0
+        self._acc_n = 0
+        self._acc_dv = [0.0, 0.0, 0.0]
+        self._acc_q0: Quat = self._q
+        # queues
+        self._imu_buf: deque[tuple[int, Vec3, Vec3, float]] = deque()
+        self._gnss_q: deque[GnssSample] = deque()
+        self._baro_q: deque[BaroSample] = deque()
+        self._mag_q: deque[MagSample] = deque()
+        self._last_meas_t = {"gnss": -1, "baro": -1, "mag": -1}
+        # aiding bookkeeping (sample-time µs)
+        self._aided = False
+        self._aided_since = 0
+        self._last_gnss_rx = -(10**15)
+        self._last_pos_fuse = -(10**15)
+        self._last_vel_fuse = -(10**15)
+        self._last_hgt_fuse = -(10**15)
+        self._gnss_rej_start: int | None = None
+        self._hgt_rej_start: int | None = None
+        self._const_pos_hold = (0.0, 0.0)
+        self._last_const_pos = -(10**15)
+        self._vel_ratio = 0.0
+        self._pos_ratio = 0.0
+        self._hgt_ratio = 0.0
+        self._mag_ratio = 0.0
+        # output predictor (present time)
+        self._po: Vec3 = _ZERO3
+        self._vo: Vec3 = _ZERO3
+        self._qo: Quat = (1.0, 0.0, 0.0, 0.0)
+        self._cp: Vec3 = _ZERO3  # running sum of position corrections applied to the output history, m
+        self._cv: Vec3 = _ZERO3  # same for velocity, m/s
+        self._att_corr: Vec3 = _ZERO3  # world-frame rotation applied at the next output step, rad
+        self._out_hist: deque[tuple[int, Vec3, Vec3, Quat]] = deque(maxlen=IMU_BUFFER_MAX + 8)
+        self._state = VehicleState(0, _ZERO3, _ZERO3, _ZERO3, (1.0, 0.0, 0.0, 0.0), _ZERO3, valid=False)
+
+    # ---------------------------------------------------------------- public API
+    def update(self, inputs: SensorInputs) -> VehicleState:
+        """Consume the new samples; return the present-time estimate (valid once aligned)."""
+        self._tick_us = inputs.t_us
+        self._queue_measurements(inputs)
+        imu = inputs.imu
+        if imu is None:
+            return self._state
+        sample = self._check_imu(imu)
+        if sample is None:
+            return self._state
+        t, gyro, accel, dt = sample
+        if not self._aligned:
+            self._align_step(t, gyro, accel)
+            return self._state
+        self._imu_buf.append(sample)
+        bg, ba = self._bg, self._ba
+        w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
+        f = (accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2])
+        a_sf = self._output_step(t, w, f, dt)
+        self._advance_filter(t)
+        self._state = VehicleState(t, self._po, self._vo, (a_sf[0], a_sf[1], a_sf[2] + GRAVITY_M_S2),
+                                   self._qo, w, valid=True)
+        return self._state
+
+    def health(self) -> EstimatorHealth:
+        """EKF_STATUS flags, innovation test ratios and the pre-arm verdict."""
+        if not self._aligned:
+            return EstimatorHealth(EKF_UNINITIALIZED, arm_ready=False, reason="aligning")
+        ratios = {"velocity_ratio": self._vel_ratio, "pos_horiz_ratio": self._pos_ratio,
+                  "pos_vert_ratio": self._hgt_ratio, "mag_ratio": self._mag_ratio}
+        if self._last_imu_us is None or self._tick_us - self._last_imu_us > IMU_TIMEOUT_US:
+            return EstimatorHealth(0, **ratios, arm_ready=False, reason="no IMU data")
+        now = max(self._t, self._tick_us - int(self.params.gps_delay_ms) * 1000)
+        P = self._P
+        tilt_std, yaw_std = self._attitude_std()
+        gnss_pos_ok = self._aided and now - self._last_pos_fuse <= GNSS_TIMEOUT_US
+        gnss_vel_ok = self._aided and now - self._last_vel_fuse <= GNSS_TIMEOUT_US
+        hgt_ok = now - self._last_hgt_fuse <= HGT_TIMEOUT_US
+        glitching = self._gnss_rej_start is not None and now - self._gnss_rej_start > GLITCH_TIMEOUT_US
+        flags = 0
+        if tilt_std < ATT_FLAG_MAX_TILT_STD_RAD:
+            flags |= EKF_ATTITUDE
+        if gnss_vel_ok:
+            flags |= EKF_VELOCITY_HORIZ
+        if gnss_vel_ok or hgt_ok:
+            flags |= EKF_VELOCITY_VERT
+        if gnss_pos_ok:
+            flags |= EKF_POS_HORIZ_REL | EKF_POS_HORIZ_ABS | EKF_PRED_POS_HORIZ_REL | EKF_PRED_POS_HORIZ_ABS
+        if hgt_ok:
+            flags |= EKF_POS_VERT_ABS
+        if not self._aided:
+            flags |= EKF_CONST_POS_MODE
+        if glitching:
+            flags |= EKF_GPS_GLITCHING
+        pos_std = math.sqrt(max(P[0, 0], P[1, 1]))
+        vel_std = math.sqrt(max(P[3, 3], P[4, 4], P[5, 5]))
+        hgt_std = math.sqrt(P[2, 2])
+        if not self._yaw_aligned:
+            reason = "waiting for compass heading"
+        elif not gnss_pos_ok:
+            reason = "waiting for GNSS"
+        elif glitching:
+            reason = "GNSS glitching"
+        elif now - self._aided_since < ARM_MIN_AIDED_US:
+            reason = "GNSS settling"
+        elif not hgt_ok:
+            reason = "waiting for height"
+        elif tilt_std > ARM_MAX_TILT_STD_RAD or yaw_std > ARM_MAX_YAW_STD_RAD:
+            reason = "attitude variance too high"
+        elif vel_std > ARM_MAX_VEL_STD_M_S:
+            reason = "velocity variance too high"
+        elif pos_std > ARM_MAX_POS_STD_M:
+            reason = "position variance too high"
+        elif hgt_std > ARM_MAX_HGT_STD_M:
+            reason = "height variance too high"
+        elif max(ratios.values()) > 1.0:
+            reason = "innovations too high"
+        else:
+            reason = ""
+        return EstimatorHealth(flags, **ratios, arm_ready=not reason, reason=reason)
+
+    def covariance(self) -> np.ndarray:
+        """Copy of the 15x15 error covariance at ``filter_time_us`` (order :data:`ERROR_STATE_NAMES`)."""
+        self._predict_covariance()
+        return self._P.copy()
+
+    def filter_state(self) -> NominalState:
+        """The nominal state at the delayed fusion horizon."""
+        return NominalState(self._t, self._p, self._v, self._q, self._bg, self._ba)
+
+    @property
+    def filter_time_us(self) -> int:
+        """Time of the fusion horizon (µs of the injected clock)."""
+        return self._t
+
+    @property
+    def aligned(self) -> bool:
+        return self._aligned
+
+    # ---------------------------------------------------------------- input guards
+    def _check_imu(self, imu: ImuSample) -> tuple[int, Vec3, Vec3, float] | None:
+        """Validated (t_us, gyro, accel, dt_s), or None (counted) for a sample to ignore."""
+        if not (is_finite3(imu.gyro_frd_rad_s) and is_finite3(imu.accel_frd_m_s2)):
+            self.counters.imu_nonfinite += 1
+            return None
+        if self._last_imu_us is not None and imu.t_us <= self._last_imu_us:
+            self.counters.imu_out_of_order += 1
+            return None
+        self._last_imu_us = imu.t_us
+        dt_us = imu.dt_us
+        if not IMU_DT_MIN_US <= dt_us <= IMU_DT_MAX_US:
+            self.counters.imu_dt_clamped += 1
+            dt_us = min(max(dt_us, IMU_DT_MIN_US), IMU_DT_MAX_US)
+        return imu.t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, dt_us * 1e-6
+
+    def _queue_measurements(self, inputs: SensorInputs) -> None:
+        """Validate the non-IMU samples; before alignment keep the newest, after it queue them."""
+        c = self.counters
+        g = inputs.gnss
+        if g is not None:
+            if not (is_finite3(g.pos_ned_m) and is_finite3(g.vel_ned_m_s)):
+                c.gnss_nonfinite += 1
+            elif self._admit("gnss", g.t_us, inputs.t_us):
+                self._last_gnss = g
+                self._enqueue(self._gnss_q, g, GNSS_QUEUE_LEN)
+        b = inputs.baro
+        if b is not None:
+            if not math.isfinite(b.alt_m):
+                c.baro_nonfinite += 1
+            elif self._admit("baro", b.t_us, inputs.t_us):
+                self._last_baro = b
+                self._enqueue(self._baro_q, b, BARO_QUEUE_LEN)
+        m = inputs.mag
+        if m is not None:
+            if not is_finite3(m.field_frd_gauss):
+                c.mag_nonfinite += 1
+            elif self._admit("mag", m.t_us, inputs.t_us):
+                if self._aligned:
+                    self._enqueue(self._mag_q, m, MAG_QUEUE_LEN)
+                else:
+                    fm = m.field_frd_gauss
+                    self._align_m[0] += fm[0]
+                    self._align_m[1] += fm[1]
+                    self._align_m[2] += fm[2]
+                    self._align_mn += 1
+
+    def _admit(self, sensor: str, t_us: int, tick_us: int) -> bool:
+        """Per-sensor monotonic, not-from-the-future timestamp check."""
+        if t_us <= self._last_meas_t[sensor] or t_us > tick_us + MEAS_MAX_FUTURE_US:
+            self.counters.meas_out_of_order += 1
+            return False
+        self._last_meas_t[sensor] = t_us
+        return True
+
+    def _enqueue(self, q: deque, sample: object, max_len: int) -> None:
+        if not self._aligned:
+            return
+        if len(q) >= max_len:
+            q.popleft()
+            self.counters.meas_queue_overflow += 1
+        q.append(sample)
+
+    # ---------------------------------------------------------------- alignment
+    def _align_step(self, t: int, gyro: Vec3, accel: Vec3) -> None:
+        """Average the accelerometer (and compass) over EK3_ALIGN_MS, then initialise."""
+        if self._align_t0 is None:
+            self._align_t0 = t
+        self._align_n += 1
+        for i in range(3):
+            self._align_f[i] += accel[i]
+            self._align_w[i] += gyro[i]
+        if t - self._align_t0 < int(self.params.align_ms) * 1000:
+            return
+        n = self._align_n
+        f = (self._align_f[0] / n, self._align_f[1] / n, self._align_f[2] / n)
+        w = (self._align_w[0] / n, self._align_w[1] / n, self._align_w[2] / n)
+        f_norm = math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+        if (abs(f_norm - GRAVITY_M_S2) > ALIGN_ACCEL_TOL_FRAC * GRAVITY_M_S2
+                or math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2) > ALIGN_MAX_RATE_RAD_S):
+            self.counters.align_restarts += 1
+            self._align_t0, self._align_n, self._align_mn = None, 0, 0
+            self._align_f, self._align_w, self._align_m = [0.0] * 3, [0.0] * 3, [0.0] * 3
+            return
+        self._initialise(t, f)
+
+    def _initialise(self, t: int, f_mean: Vec3) -> None:
+        """Set the nominal state and P from the alignment means, GNSS and baro (filter starts at t)."""
+        prm = self.params
+        # Levelling: at rest f = -Rᵀ g, so roll = atan2(-f_y, -f_z), pitch = atan2(f_x, √(f_y²+f_z²)).
+        roll = math.atan2(-f_mean[1], -f_mean[2])
+        pitch = math.atan2(f_mean[0], math.hypot(f_mean[1], f_mean[2]))
+        yaw, yaw_std = 0.0, NO_MAG_YAW_STD_RAD
+        if self._align_mn > 0:
+            mn = self._align_mn
+            m = (self._align_m[0] / mn, self._align_m[1] / mn, self._align_m[2] / mn)
+            yaw_m, h = _mag_yaw(roll, pitch, m, prm.mag_declination)
+            if h >= MAG_MIN_HORIZ_GAUSS:
+                yaw = yaw_m
+                yaw_std = max(prm.mag_noise / h / math.sqrt(mn), INIT_YAW_STD_MIN_RAD)
+                self._yaw_aligned = True
+        self._q = quat_from_euler(roll, pitch, yaw)
+        self._t = t
+        p = [0.0, 0.0, 0.0]
+        v = [0.0, 0.0, 0.0]
+        var_pos_ne = CONST_POS_NOISE_M**2
+        var_pos_d = CONST_POS_NOISE_M**2
+        var_vel = [INIT_VEL_STD_NO_GNSS_M_S**2] * 3
+        g = self._last_gnss
+        gnss_ok = (g is not None and g.fix_type >= MIN_FIX_TYPE_3D
+                   and t - g.t_us <= GNSS_TIMEOUT_US + int(prm.gps_delay_ms) * 1000)
+        if gnss_ok:
+            assert g is not None
+            lag = (t - g.t_us) * 1e-6
+            for i in range(3):
+                p[i] = g.pos_ned_m[i] + g.vel_ned_m_s[i] * lag
+                v[i] = g.vel_ned_m_s[i]
+            sp = _noise_sigma(g.h_acc_m, prm.pos_ne_noise)
+            var_pos_ne = sp**2
+            var_vel = [_noise_sigma(g.s_acc_m_s, prm.vel_ne_noise) ** 2] * 2 + [
+                _noise_sigma(g.s_acc_m_s, prm.vel_d_noise) ** 2]
+            self._aided = True
+            self._aided_since = t
+            self._last_gnss_rx = self._last_pos_fuse = self._last_vel_fuse = g.t_us
+        else:
+            p[2] = 0.0
+        b = self._last_baro
+        if int(prm.hgt_source) == HGT_SOURCE_GPS and gnss_ok:
+            assert g is not None
+            var_pos_d = _noise_sigma(g.v_acc_m, GNSS_HGT_NOISE_RATIO * prm.pos_ne_noise) ** 2
+            self._last_hgt_fuse = g.t_us
+        elif int(prm.hgt_source) == HGT_SOURCE_BARO and b is not None and t - b.t_us <= HGT_TIMEOUT_US:
+            p[2] = -b.alt_m
+            var_pos_d = prm.alt_noise**2
+            self._last_hgt_fuse = b.t_us
+        else:
+            p[2] = 0.0
+        self._p, self._v = (p[0], p[1], p[2]), (v[0], v[1], v[2])
+        self._const_pos_hold = (p[0], p[1])
+        self._last_const_pos = t
+        P = np.zeros((N_STATES, N_STATES))
+        P[0, 0] = P[1, 1] = var_pos_ne
+        P[2, 2] = var_pos_d
+        P[3, 3], P[4, 4], P[5, 5] = var_vel
+        R = np.array(quat_to_dcm(self._q))
+        P[6:9, 6:9] = R.T @ np.diag((INIT_TILT_STD_RAD**2, INIT_TILT_STD_RAD**2, yaw_std**2)) @ R
+        P[9:12, 9:12] = _I3 * INIT_GYRO_BIAS_STD_RAD_S**2
+        P[12:15, 12:15] = _I3 * INIT_ACCEL_BIAS_STD_M_S2**2
+        self._P = P
+        self._acc_q0 = self._q
+        self._po, self._vo, self._qo = self._p, self._v, self._q
+        self._cp = self._cv = self._att_corr = _ZERO3
+        self._out_hist.clear()
+        self._aligned = True
+
+    # ---------------------------------------------------------------- prediction
+    def _output_step(self, t: int, w: Vec3, f: Vec3, dt: float) -> Vec3:
+        """Integrate the present-time output state; store it in the history. Returns NED specific force."""
+        qo = self._qo
+        ac = self._att_corr
+        if ac is not _ZERO3:
+            qo = quat_mul(quat_from_rotvec(ac), qo)
+            self._att_corr = _ZERO3
+        po, vo, qo, a_sf = _integrate(self._po, self._vo, qo, w, f, dt)
+        self._po, self._vo, self._qo = po, vo, qo
+        cp, cv = self._cp, self._cv
+        self._out_hist.append((t, (po[0] - cp[0], po[1] - cp[1], po[2] - cp[2]),
+                               (vo[0] - cv[0], vo[1] - cv[1], vo[2] - cv[2]), qo))
+        return a_sf
+
+    def _advance_filter(self, t_now: int) -> None:
+        """Run the filter over buffered IMU samples up to the horizon t_now - EK3_GPS_DELAY."""
+        horizon = t_now - int(self.params.gps_delay_ms) * 1000
+        buf = self._imu_buf
+        while buf and (buf[0][0] <= horizon or len(buf) > IMU_BUFFER_MAX):
+            if buf[0][0] > horizon:
+                self.counters.imu_buffer_overflow += 1
+            t, gyro, accel, dt = buf.popleft()
+            self._predict(t, gyro, accel, dt)
+            self._fuse_due()
+            self._track_output(t, dt)
+
+    def _predict(self, t: int, gyro: Vec3, accel: Vec3, dt: float) -> None:
+        """Nominal-state step with one IMU sample; covariance every EK3_COV_DIV samples."""
+        bg, ba = self._bg, self._ba
+        w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
+        f = (accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2])
+        self._p, self._v, self._q, a_sf = _integrate(self._p, self._v, self._q, w, f, dt)
+        acc = self._acc_dv
+        acc[0] += a_sf[0] * dt
+        acc[1] += a_sf[1] * dt
+        acc[2] += a_sf[2] * dt
+        self._acc_T += dt
+        self._acc_n += 1
+        self._t = t
+        if self._acc_n >= self.params.cov_div:
+            self._predict_covariance()
+
+    def _predict_covariance(self) -> None:
+        """P ← F P Fᵀ + Q over the accumulated interval T [Solà §5.4.3, composed over T].
+
+        With R0 the attitude at the start, ΔR the body rotation over T and Δv the NED
+        specific-force velocity change: F_pv = I·T, F_vθ = -[Δv]× R0, F_pθ = ½T·F_vθ,
+        F_va = -R0·T, F_pa = -½T²·R0, F_θθ = ΔRᵀ, F_θg = -I·T; Q from the noise densities
+        integrated over T (velocity σ_a²T, position σ_a²T³/3, cross σ_a²T²/2, attitude σ_g²T,
+        biases σ²T).
+        """
+        T = self._acc_T
+        if self._acc_n == 0 or T <= 0.0:
+            return
+        prm = self.params
+        R0 = np.array(quat_to_dcm(self._acc_q0))
+        dR = np.array(quat_to_dcm(quat_mul(quat_conj(self._acc_q0), self._q)))
+        F_vth = -skew(self._acc_dv) @ R0
+        F = np.eye(N_STATES)
+        F[0, 3] = F[1, 4] = F[2, 5] = T
+        F[0:3, 6:9] = 0.5 * T * F_vth
+        F[3:6, 6:9] = F_vth
+        F[0:3, 12:15] = -0.5 * T * T * R0
+        F[3:6, 12:15] = -T * R0
+        F[6:9, 6:9] = dR.T
+        F[6, 9] = F[7, 10] = F[8, 11] = -T
+        P = F @ self._P @ F.T
+        qa = prm.accel_noise**2
+        qp, qpv, qv = qa * T**3 / 3.0, qa * T * T / 2.0, qa * T
+        qg, qbg, qba = prm.gyro_noise**2 * T, prm.gyro_bias_noise**2 * T, prm.accel_bias_noise**2 * T
+        for i in range(3):
+            P[i, i] += qp
+            P[i, i + 3] += qpv
+            P[i + 3, i] += qpv
+            P[i + 3, i + 3] += qv
+            P[i + 6, i + 6] += qg
+            P[i + 9, i + 9] += qbg
+            P[i + 12, i + 12] += qba
+        self._P = 0.5 * (P + P.T)
+        self._condition_covariance()
+        self._acc_T = 0.0
+        self._acc_n = 0
+        self._acc_dv = [0.0, 0.0, 0.0]
+        self._acc_q0 = self._q
+
+    def _condition_covariance(self, check_pd: bool = False) -> None:
+        """Keep P finite, symmetric and positive definite (defensive; Joseph form should already)."""
+        P = self._P
+        d = P.diagonal()
+        if not np.all(np.isfinite(P)) or np.any(d <= 0.0):
+            self._repair_covariance()
+            return
+        if np.any(d > MAX_VARIANCES):
+            # Congruence D P D with D = diag(min(1, √(max/var))) caps variances and keeps P PSD.
+            s = np.sqrt(np.minimum(1.0, MAX_VARIANCES / d))
+            P *= np.outer(s, s)
+        if np.any(d < MIN_VARIANCE):
+            P[np.diag_indices(N_STATES)] = np.maximum(d, MIN_VARIANCE)
+        if check_pd:
+            try:
+                np.linalg.cholesky(P)
+            except np.linalg.LinAlgError:
+                self._repair_covariance()
+
+    def _repair_covariance(self) -> None:
+        """Clip eigenvalues to a floor (or rebuild P from its capped diagonal if non-finite)."""
+        self.counters.covariance_repairs += 1
+        P = self._P
+        if not np.all(np.isfinite(P)):
+            d = np.where(np.isfinite(P.diagonal()), np.abs(P.diagonal()), MAX_VARIANCES)
+            self._P = np.diag(np.clip(d, MIN_VARIANCE, MAX_VARIANCES))
+            return
+        vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
+        P = (vecs * np.maximum(vals, MIN_EIGENVALUE)) @ vecs.T
+        self._P = 0.5 * (P + P.T)
+
+    # ---------------------------------------------------------------- output tracking
+    def _track_output(self, t: int, dt: float) -> None:
+        """Pull the output predictor toward the filter, comparing both at the horizon time t."""
+        hist = self._out_hist
+        while hist and hist[0][0] < t:
+            hist.popleft()
+        if not hist or hist[0][0] != t:
+            return
+        _, pr, vr, qh = hist[0]
+        cp, cv, p, v = self._cp, self._cv, self._p, self._v
+        gain = min(1.0, dt / (0.01 * self.params.tau_output))
+        dp = ((p[0] - pr[0] - cp[0]) * gain, (p[1] - pr[1] - cp[1]) * gain, (p[2] - pr[2] - cp[2]) * gain)
+        dv = ((v[0] - vr[0] - cv[0]) * gain, (v[1] - vr[1] - cv[1]) * gain, (v[2] - vr[2] - cv[2]) * gain)
+        self._shift_output(dp, dv)
+        delay_s = max(int(self.params.gps_delay_ms) * 1e-3, dt)
+        k = OUTPUT_ATT_GAIN / delay_s * dt
+        e = quat_to_rotvec(quat_mul(self._q, quat_conj(qh)))  # world-frame attitude error, rad
+        self._att_corr = (e[0] * k, e[1] * k, e[2] * k)
+
+    def _shift_output(self, dp: Vec3, dv: Vec3) -> None:
+        """Add dp (m), dv (m/s) to the present output and, through the running sums, to its history."""
+        cp, cv, po, vo = self._cp, self._cv, self._po, self._vo
+        self._cp = (cp[0] + dp[0], cp[1] + dp[1], cp[2] + dp[2])
+        self._cv = (cv[0] + dv[0], cv[1] + dv[1], cv[2] + dv[2])
+        self._po = (po[0] + dp[0], po[1] + dp[1], po[2] + dp[2])
+        self._vo = (vo[0] + dv[0], vo[1] + dv[1], vo[2] + dv[2])
+
+    # ---------------------------------------------------------------- fusion
+    def _fuse_due(self) -> None:
+        """Fuse, in time order, every queued sample whose validity time is at or before the horizon."""
+        t = self._t
+        gq, bq, mq = self._gnss_q, self._baro_q, self._mag_q
+        while True:
+            best = None
+            tb = t + 1
+            for q in (gq, bq, mq):
+                if q and q[0].t_us < tb:
+                    best, tb = q, q[0].t_us
+            if best is None:
+                break
+            sample = best.popleft()
+            if t - sample.t_us > MEAS_MAX_LATE_US:
+                self.counters.meas_stale += 1
+                continue
+            self._predict_covariance()
+            if best is gq:
+                self._fuse_gnss(sample)
+            elif best is bq:
+                self._fuse_baro(sample)
+            else:
+                self._fuse_mag(sample)
+        if self._aided and t - self._last_gnss_rx > AID_LOSS_TIMEOUT_US:
+            self._aided = False
+            self.counters.aid_losses += 1
+            self._const_pos_hold = (self._p[0], self._p[1])
+        if not self._aided and t - self._last_const_pos >= CONST_POS_INTERVAL_US:
+            self._last_const_pos = t
+            self._predict_covariance()
+            hp = self._const_pos_hold
+            H = np.zeros((2, N_STATES))
+            H[0, 0] = H[1, 1] = 1.0
+            self._fuse(H, np.eye(2) * CONST_POS_NOISE_M**2, np.array((hp[0] - self._p[0], hp[1] - self._p[1])))
+
+    def _fuse(self, H: np.ndarray, R: np.ndarray, y: np.ndarray, check_pd: bool = False) -> bool:
+        """Joseph update, injection and reset; False (nothing changed) if the result is not finite."""
+        dx, P = joseph_update(self._P, H, R, y)
+        if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(P))):
+            self.counters.bad_updates += 1
+            return False
+        self._P = P
+        self._inject(dx)
+        self._condition_covariance(check_pd)
+        return True
+
+    def _inject(self, dx: np.ndarray) -> None:
+        """x ← x ⊕ δx [Solà §6.2], then P ← G P Gᵀ with G_θθ = I - [½δθ]× [Solà §6.3.1]."""
+        d = dx.tolist()
+        p, v, bg, ba = self._p, self._v, self._bg, self._ba
+        self._p = (p[0] + d[0], p[1] + d[1], p[2] + d[2])
+        self._v = (v[0] + d[3], v[1] + d[4], v[2] + d[5])
+        dth = (d[6], d[7], d[8])
+        self._q = quat_normalize(quat_mul(self._q, quat_from_rotvec(dth)))
+        self._bg = (bg[0] + d[9], bg[1] + d[10], bg[2] + d[11])
+        self._ba = (ba[0] + d[12], ba[1] + d[13], ba[2] + d[14])
+        self._acc_q0 = self._q
+        G = _I3 - skew((0.5 * dth[0], 0.5 * dth[1], 0.5 * dth[2]))
+        P = self._P
+        P[6:9, :] = G @ P[6:9, :]
+        P[:, 6:9] = P[:, 6:9] @ G.T
+
+    def _fuse_gnss(self, s: GnssSample) -> None:
+        """GNSS position (NE, and D with GPS height) and velocity (NED), gated per group."""
+        c, prm, t = self.counters, self.params, self._t
+        if s.fix_type < MIN_FIX_TYPE_3D:
+            c.gnss_no_fix += 1
+            return
+        self._last_gnss_rx = s.t_us
+        late = (t - s.t_us) * 1e-6  # s behind the horizon (one IMU period at most, normally)
+        v = self._v
+        zp = (s.pos_ned_m[0] + v[0] * late, s.pos_ned_m[1] + v[1] * late, s.pos_ned_m[2] + v[2] * late)
+        zv = s.vel_ned_m_s
+        sp = _noise_sigma(s.h_acc_m, prm.pos_ne_noise)
+        sh = _noise_sigma(s.v_acc_m, GNSS_HGT_NOISE_RATIO * prm.pos_ne_noise)
+        svh = _noise_sigma(s.s_acc_m_s, prm.vel_ne_noise)
+        svd = _noise_sigma(s.s_acc_m_s, prm.vel_d_noise)
+        use_hgt = int(prm.hgt_source) == HGT_SOURCE_GPS
+        if not self._aided:
+            self._reset_to_gnss(s, zp, sp, sh, svh, svd, use_hgt)
+            return
+        P, p = self._P, self._p
+        pos_idx = [0, 1, 2] if use_hgt else [0, 1]
+        pos_var = [sp * sp, sp * sp, sh * sh][: len(pos_idx)]
+        y_pos = [zp[i] - p[i] for i in pos_idx]
+        vel_idx = [3, 4, 5]
+        vel_var = [svh * svh, svh * svh, svd * svd]
+        y_vel = [zv[0] - v[0], zv[1] - v[1], zv[2] - v[2]]
+        g_pos = (0.01 * prm.pos_gate) ** 2
+        g_vel = (0.01 * prm.vel_gate) ** 2
+        r_pos = [y * y / (g_pos * (P[i, i] + r)) for i, y, r in zip(pos_idx, y_pos, pos_var, strict=True)]
+        r_vel = [y * y / (g_vel * (P[i, i] + r)) for i, y, r in zip(vel_idx, y_vel, vel_var, strict=True)]
+        self._pos_ratio = max(r_pos[0], r_pos[1])
+        self._vel_ratio = max(r_vel)
+        if use_hgt:
+            self._hgt_ratio = r_pos[2]
+        pos_ok = max(r_pos) <= 1.0
+        vel_ok = self._vel_ratio <= 1.0
+        idx: list[int] = []
+        var: list[float] = []
+        innov: list[float] = []
+        if pos_ok:
+            idx += pos_idx
+            var += pos_var
+            innov += y_pos
+        if vel_ok:
+            idx += vel_idx
+            var += vel_var
+            innov += y_vel
+        if idx:
+            H = np.zeros((len(idx), N_STATES))
+            H[range(len(idx)), idx] = 1.0
+            if self._fuse(H, np.diag(var), np.array(innov), check_pd=True):
+                if pos_ok:
+                    c.gnss_pos_fused += 1
+                    self._last_pos_fuse = s.t_us
+                    if use_hgt:
+                        self._last_hgt_fuse = s.t_us
+                if vel_ok:
+                    c.gnss_vel_fused += 1
+                    self._last_vel_fuse = s.t_us
+        if not pos_ok:
+            c.gnss_pos_rejected += 1
+        if not vel_ok:
+            c.gnss_vel_rejected += 1
+        if pos_ok and vel_ok:
+            self._gnss_rej_start = None
+        elif self._gnss_rej_start is None:
+            self._gnss_rej_start = s.t_us
+        elif s.t_us - self._gnss_rej_start > GNSS_RESET_TIMEOUT_US:
+            self._reset_to_gnss(s, zp, sp, sh, svh, svd, use_hgt)
+
+    def _reset_to_gnss(self, s: GnssSample, zp: Vec3, sp: float, sh: float, svh: float, svd: float,
+                       use_hgt: bool) -> None:
+        """Reset position (NE, D with GPS height) and velocity to GNSS; shift the output by the same jump."""
+        self.counters.gnss_resets += 1
+        p, v = self._p, self._v
+        pd = zp[2] if use_hgt else p[2]
+        new_p = (zp[0], zp[1], pd)
+        new_v = s.vel_ned_m_s
+        self._shift_output((new_p[0] - p[0], new_p[1] - p[1], new_p[2] - p[2]),
+                           (new_v[0] - v[0], new_v[1] - v[1], new_v[2] - v[2]))
+        self._p, self._v = new_p, new_v
+        idx = [0, 1, 2, 3, 4, 5] if use_hgt else [0, 1, 3, 4, 5]
+        var = [sp * sp, sp * sp, sh * sh, svh * svh, svh * svh, svd * svd]
+        if not use_hgt:
+            var.pop(2)
+        P = self._P
+        P[idx, :] = 0.0
+        P[:, idx] = 0.0
+        P[idx, idx] = var
+        self._aided = True
+        self._aided_since = self._t
+        self._last_pos_fuse = self._last_vel_fuse = s.t_us
+        if use_hgt:
+            self._last_hgt_fuse = s.t_us
+        self._gnss_rej_start = None
+
+    def _fuse_baro(self, s: BaroSample) -> None:
+        """Baro height: z = alt_m (up), h(x) = -p_D, H = -e_D."""
+        prm = self.params
+        if int(prm.hgt_source) != HGT_SOURCE_BARO:
+            return
+        y = s.alt_m + self._p[2]
+        var = prm.alt_noise**2
+        ratio = y * y / ((0.01 * prm.hgt_gate) ** 2 * (self._P[2, 2] + var))
+        self._hgt_ratio = ratio
+        if ratio > 1.0:
+            self.counters.hgt_rejected += 1
+            if self._hgt_rej_start is None:
+                self._hgt_rej_start = s.t_us
+            elif s.t_us - self._hgt_rej_start > HGT_RESET_TIMEOUT_US:
+                self._reset_height(-s.alt_m, var, s.t_us)
+            return
+        self._hgt_rej_start = None
+        H = np.zeros((1, N_STATES))
+        H[0, 2] = -1.0
+        if self._fuse(H, np.array(((var,),)), np.array((y,))):
+            self.counters.hgt_fused += 1
+            self._last_hgt_fuse = s.t_us
+
+    def _reset_height(self, pd: float, var: float, t_us: int) -> None:
+        """Reset p_D (m) to a height measurement with variance var (m²)."""
+        self.counters.hgt_resets += 1
+        self._shift_output((0.0, 0.0, pd - self._p[2]), _ZERO3)
+        self._p = (self._p[0], self._p[1], pd)
+        P = self._P
+        P[2, :] = 0.0
+        P[:, 2] = 0.0
+        P[2, 2] = var
+        self._last_hgt_fuse = t_us
+        self._hgt_rej_start = None
+
+    def _fuse_mag(self, s: MagSample) -> None:
+        """Compass heading as a 321-yaw measurement with a 3σ (EK3_MAG_I_GATE) gate."""
+        prm, q = self.params, self._q
+        m_w = quat_rotate(q, s.field_frd_gauss)  # body field in NED with the current attitude (tilt-compensated)
+        h = math.hypot(m_w[0], m_w[1])
+        if h < MAG_MIN_HORIZ_GAUSS:
+            self.counters.mag_unusable += 1
+            return
+        if not self._yaw_aligned:
+            self._reset_yaw(s)
+            return
+        Hb = _yaw_jacobian_body(q)
+        if Hb is None:
+            self.counters.mag_unusable += 1
+            return
+        # Innovation = measured yaw - estimated yaw = declination - heading of the rotated field.
+        y = wrap_pi(prm.mag_declination - math.atan2(m_w[1], m_w[0]))
+        var = (prm.mag_noise / h) ** 2
+        H = np.zeros((1, N_STATES))
+        H[0, 6:9] = Hb
+        S = float(H[0, 6:9] @ self._P[6:9, 6:9] @ Hb) + var
+        ratio = y * y / ((0.01 * prm.mag_gate) ** 2 * S)
+        self._mag_ratio = ratio
+        if ratio > 1.0:
+            self.counters.mag_rejected += 1
+            return
+        if self._fuse(H, np.array(((var,),)), np.array((y,))):
+            self.counters.mag_fused += 1
+
+    def _reset_yaw(self, s: MagSample) -> None:
+        """First usable compass sample after a compass-less alignment: set yaw, reset its covariance."""
+        prm = self.params
+        roll, pitch, _ = quat_to_euler(self._q)
+        yaw, h = _mag_yaw(roll, pitch, s.field_frd_gauss, prm.mag_declination)
+        q_new = quat_from_euler(roll, pitch, yaw)
+        q_delta = quat_mul(q_new, quat_conj(self._q))  # world-frame rotation applied by the reset
+        R_old = np.array(quat_to_dcm(self._q))
+        P_world = R_old @ self._P[6:9, 6:9] @ R_old.T
+        self._q = q_new
+        self._acc_q0 = quat_mul(q_delta, self._acc_q0)
+        R = np.array(quat_to_dcm(q_new))
+        yaw_std = max(prm.mag_noise / h, INIT_YAW_STD_MIN_RAD)
+        P = self._P
+        P[6:9, :] = 0.0
+        P[:, 6:9] = 0.0
+        P[6:9, 6:9] = R.T @ np.diag((P_world[0, 0], P_world[1, 1], yaw_std**2)) @ R
+        self._qo = quat_mul(q_delta, self._qo)
+        self._out_hist = deque(((th, ph, vh, quat_mul(q_delta, qh)) for th, ph, vh, qh in self._out_hist),
+                               maxlen=self._out_hist.maxlen)
+        self._yaw_aligned = True
+        self.counters.yaw_resets += 1
+
+    # ---------------------------------------------------------------- diagnostics
+    def _attitude_std(self) -> tuple[float, float]:
+        """(tilt σ, yaw σ) in rad, from the attitude block rotated to the NED frame."""
+        R = np.array(quat_to_dcm(self._q))
+        Pw = R @ self._P[6:9, 6:9] @ R.T
+        return math.sqrt(max(Pw[0, 0], Pw[1, 1], 0.0)), math.sqrt(max(Pw[2, 2], 0.0))

@@ -1,0 +1,111 @@
+"""Scripted SITL flights shared by the main job, the benchmarks and the SITL tests.
+
+A scenario drives the FCU through its command interface (arm, take-off, waypoints,
+land), exactly as a ground station will once the MAVLink link exists, and records the
+true pose beside the FCU's reference at every FCU tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from fcu.copter import Copter
+from fcu.trajectory import Waypoint
+from sitl.physics import PhysicsConfig
+from sitl.runner import SimConfig, Simulation
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass
+class FlightRecord:
+    """Time series of one flight, in the path's frame (x east, y north, z up; m, s)."""
+
+    t_s: list[float] = field(default_factory=list)
+    ref: list[Vec3] = field(default_factory=list)
+    pos: list[Vec3] = field(default_factory=list)
+    est: list[Vec3] = field(default_factory=list)
+    scored: list[bool] = field(default_factory=list)
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    def errors(self) -> list[Vec3]:
+        return [(p[0] - r[0], p[1] - r[1], p[2] - r[2]) for p, r, s in zip(self.pos, self.ref, self.scored,
+                                                                             strict=True) if s]
+
+    def rms(self) -> dict[str, float]:
+        err = self.errors()
+        n = max(1, len(err))
+        return {ax: math.sqrt(sum(e[i] ** 2 for e in err) / n) for i, ax in enumerate("xyz")}
+
+    def max_abs(self) -> dict[str, float]:
+        err = self.errors()
+        return {ax: max((abs(e[i]) for e in err), default=0.0) for i, ax in enumerate("xyz")}
+
+
+def path_to_ned(p: Vec3, rest_height_m: float) -> Vec3:
+    """Path point (x east, y north, z = height of the landing gear above ground) -> FCU NED of the body origin."""
+    return (p[1], p[0], -(p[2] + rest_height_m))
+
+
+def ned_to_path(p: Vec3, rest_height_m: float) -> Vec3:
+    return (p[1], p[0], -p[2] - rest_height_m)
+
+
+@dataclass(frozen=True, slots=True)
+class DeliveryConfig:
+    """Settings of a delivery-path flight."""
+
+    path: Sequence[Vec3]
+    speed_m_s: float = 1.0
+    payload: bool = True
+    sensors: bool = True
+    seed: int = 1
+    hold_start_s: float = 3.0
+    hold_end_s: float = 3.0
+    gnss_profile: str = "rtk"
+    configure: Callable[[Copter], None] | None = None
+
+
+def fly_path(cfg: DeliveryConfig, sim: Simulation | None = None) -> tuple[FlightRecord, Simulation]:
+    """Take off to the path's first point, fly it, land; returns the record and the simulation."""
+    start = cfg.path[0]
+    if sim is None:
+        sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=cfg.payload),
+                                   sensors=cfg.sensors, seed=cfg.seed, gnss_profile=cfg.gnss_profile))
+    c = sim.fcu
+    rest = sim.physics.rest_height_m
+    rec = FlightRecord()
+    scoring = [False]
+
+    def observe(s: Simulation) -> None:
+        rec.t_s.append(s.t_us * 1e-6)
+        rec.ref.append(ned_to_path(c.ref.pos_ned_m, rest))
+        rec.pos.append(ned_to_path(s.physics.truth().pos_ned_m, rest))
+        rec.est.append(ned_to_path(c.est.pos_ned_m, rest))
+        rec.scored.append(scoring[0])
+
+    sim.observers.append(observe)
+    if cfg.configure is not None:
+        cfg.configure(c)
+    if not cfg.payload:
+        c.params.set("VEH_MASS", sim.physics.total_mass_kg())
+    sim.run_until(lambda: c.health().arm_ready, 60.0)
+    rec.events.append((sim.t_us * 1e-6, "arm"))
+    c.arm()
+    c.takeoff(max(start[2], 0.1))
+    sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 60.0)
+    rec.events.append((sim.t_us * 1e-6, "path"))
+    wps = [Waypoint(path_to_ned(p, rest), 0.0) for p in cfg.path[1:]]
+    wps[-1] = Waypoint(wps[-1].pos_ned_m, 0.0, cfg.hold_end_s)
+    c.fly_waypoints(wps, cfg.speed_m_s, hold_start_s=cfg.hold_start_s)
+    scoring[0] = True
+    sim.run_until(lambda: c.guided.done(sim.t_us), 600.0)
+    scoring[0] = False
+    rec.events.append((sim.t_us * 1e-6, "land"))
+    c.land()
+    sim.run_until(lambda: not c.armed, 120.0)
+    rec.events.append((sim.t_us * 1e-6, "disarmed"))
+    sim.observers.remove(observe)
+    return rec, sim
