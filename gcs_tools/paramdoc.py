@@ -1,0 +1,59 @@
+"""Generate docs/parameters.md from the FCU's parameter registry.
+
+    python -m gcs_tools.paramdoc           # rewrite docs/parameters.md
+    python -m gcs_tools.paramdoc --check   # exit 1 if it is out of date
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from fcu.copter import Copter
+from fcu.params import ParamRegistry
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
+
+
+class _NullHal:
+    """Just enough of a HAL to build the registry (no sensors, no storage)."""
+
+    def now_us(self) -> int:
+        return 0
+
+    def cpu_time_us(self) -> float:
+        return 0.0
+
+    def storage_read(self, name: str) -> bytes | None:
+        return None
+
+
+def registry() -> ParamRegistry:
+    return Copter(_NullHal(), load_params=False).params  # type: ignore[arg-type]
+
+
+def render() -> str:
+    return registry().render_markdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Generate docs/parameters.md")
+    ap.add_argument("--check", action="store_true", help="only check that the file is current")
+    args = ap.parse_args(argv)
+    text = render()
+    if args.check:
+        if not DOC.exists() or DOC.read_text() != text:
+            print(f"{DOC.name} is out of date: run python -m gcs_tools.paramdoc", file=sys.stderr)
+            return 1
+        return 0
+    DOC.parent.mkdir(parents=True, exist_ok=True)
+    tmp = DOC.with_suffix(".tmp")
+    tmp.write_text(text)
+    tmp.replace(DOC)
+    print(f"wrote {DOC} ({len(registry())} parameters)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
