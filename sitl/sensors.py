@@ -517,7 +517,7 @@ class GnssModel:
         t = truth.t_us
         dh, dv = cfg.drift_h, cfg.drift_v
         if self._last_t_us is None:
-            d = (0.0, 0.0, 0.0)
+            d = (dh * n[3], dh * n[4], dv * n[5])
         else:
             dt = (t - self._last_t_us) * S_PER_US
             tau = cfg.drift_tc
@@ -674,6 +674,14 @@ class BatteryModel:
     def __init__(self, config: BatteryConfig) -> None:
         self.config = config
         self._consumed_mah = 0.0
+        self._voltage_v: float | None = None
+
+    @property
+    def voltage_v(self) -> float:
+        """Terminal voltage of the last step, V (the open-circuit voltage before the first)."""
+        if self._voltage_v is None:
+            return self.config.cells * cell_ocv_v(self.soc)
+        return self._voltage_v
 
     @property
     def consumed_mah(self) -> float:
@@ -699,6 +707,7 @@ class BatteryModel:
         self._consumed_mah += current_a * dt_s * MAH_PER_AS
         soc = self.soc
         voltage = cfg.cells * cell_ocv_v(soc) - current_a * cfg.r_int_ohm
+        self._voltage_v = voltage
         return BatterySample(
             t_us, voltage, float(current_a), self._consumed_mah, min(1.0, max(0.0, soc))
         )
