@@ -11,8 +11,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 BENCH_DOC = ROOT / "docs" / "benchmarks.md"
 
-# MathWorks "Quadcopter Payload Delivery" example, path 1: x/y horizontal (x east, y north), z up (m).
-DELIVERY_PATH_1 = ((-2.0, -2.0, 0.14), (-2.0, -2.0, 6.0), (0.0, 0.0, 6.0), (2.0, 0.0, 6.0), (5.0, 0.0, 0.14))
+from sitl.scenarios import DELIVERY_PATH_1  # noqa: F401  (re-exported for the benchmarks)
 
 _HEADER = """# Benchmarks
 

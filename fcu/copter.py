@@ -48,6 +48,7 @@ from fcu.scheduler import Scheduler, Task
 from fcu.trajectory import Limits, Trajectory, Waypoint, WpnavParams
 
 MAIN_RATE_HZ = 400
+_MAIN_PERIOD_S = 1.0 / MAIN_RATE_HZ
 EKF_TYPE_ESKF = 3
 EKF_TYPE_TRUTH = 10
 
@@ -122,7 +123,8 @@ class Copter:
         self._mag: MagSample | None = None
         self.battery: BatterySample | None = None
         self.nonfinite_inputs = 0
-        self._last_us: dict[str, int] = {}
+        self._tick_us: int | None = None
+        self.dt = _MAIN_PERIOD_S
 
         self.TASKS = [
             # name, function, rate Hz, budget µs — the main loop, in data-flow order
@@ -139,7 +141,7 @@ class Copter:
             Task("logger", self._task_logger, 50, 40),
             Task("param_save", self._task_param_save, 1, 2000),
         ]
-        self.scheduler = Scheduler(MAIN_RATE_HZ, self.TASKS, hal.cpu_time_us, self._on_task_error)
+        self.scheduler = Scheduler(MAIN_RATE_HZ, self.TASKS, hal.cpu_time_ns, self._on_task_error)
 
     # ---------------------------------------------------------------- set-up helpers
     def _make_estimator(self) -> Estimator:
@@ -173,18 +175,14 @@ class Copter:
         """One main-loop iteration (call at 400 Hz of the HAL clock)."""
         self.scheduler.tick()
 
-    def _dt(self, key: str, now: int, rate_hz: int) -> float:
-        """Task interval from the clock, clamped to [0.5, 2] nominal periods (s)."""
-        last = self._last_us.get(key)
-        self._last_us[key] = now
-        nominal = 1.0 / rate_hz
-        if last is None:
-            return nominal
-        dt = (now - last) * 1e-6
-        return min(max(dt, 0.5 * nominal), 2.0 * nominal)
-
     def _task_read_sensors(self) -> None:
         hal = self.hal
+        now = hal.now_us()
+        # One loop interval per tick, from the clock, clamped to [0.5, 2] periods; the
+        # 400 Hz tasks below all use it.
+        last, self._tick_us = self._tick_us, now
+        dt = (now - last) * 1e-6 if last is not None else _MAIN_PERIOD_S
+        self.dt = _MAIN_PERIOD_S * 0.5 if dt < _MAIN_PERIOD_S * 0.5 else min(dt, 2.0 * _MAIN_PERIOD_S)
         self._imu = hal.read_imu()
         g = hal.read_gnss()
         if g is not None:
@@ -220,23 +218,19 @@ class Copter:
         return self.armed and self.spool_state in (SPOOLING_UP, THROTTLE_UNLIMITED) and self.est.valid
 
     def _task_position(self) -> None:
-        dt = self._dt("pos", self.hal.now_us(), 400)
         if self._control_active():
-            self.att_sp = self.controller.position(self.ref, self.est, dt)
+            self.att_sp = self.controller.position(self.ref, self.est, self.dt)
 
     def _task_attitude(self) -> None:
-        dt = self._dt("att", self.hal.now_us(), 400)
         if self._control_active():
-            self.rate_sp = self.controller.attitude(self.att_sp, self.est, dt)
+            self.rate_sp = self.controller.attitude(self.att_sp, self.est, self.dt)
 
     def _task_rate(self) -> None:
-        dt = self._dt("rate", self.hal.now_us(), 400)
         if self._control_active():
-            self.act_sp = self.controller.rate(self.rate_sp, self.est, dt, (0.0, 0.0, 0.0))
+            self.act_sp = self.controller.rate(self.rate_sp, self.est, self.dt, (0.0, 0.0, 0.0))
 
     def _task_motors(self) -> None:
-        now = self.hal.now_us()
-        dt = self._dt("mot", now, 400)
+        dt = self.dt
         mot = self.mot
         self.spool_state, self._spool_ramp = spool_step(self.spool_state, self.spool_desired, self._spool_ramp,
                                                         dt, mot.spool_time)

@@ -30,18 +30,22 @@ class Task:
 
 @dataclass(slots=True)
 class TaskStats:
-    """Run count, total and worst cost (µs) and overruns of one task."""
+    """Run count, total and worst cost (ns) and overruns of one task."""
 
     runs: int = 0
-    total_us: float = 0.0
-    max_us: float = 0.0
+    total_ns: int = 0
+    max_ns: int = 0
     overruns: int = 0
     errors: int = 0
     last_error: str = ""
 
     @property
     def mean_us(self) -> float:
-        return self.total_us / self.runs if self.runs else 0.0
+        return self.total_ns * 1e-3 / self.runs if self.runs else 0.0
+
+    @property
+    def max_us(self) -> float:
+        return self.max_ns * 1e-3
 
 
 @dataclass(slots=True)
@@ -49,13 +53,14 @@ class _Slot:
     task: Task
     divisor: int
     phase: int
+    budget_ns: int = 0
     stats: TaskStats = field(default_factory=TaskStats)
 
 
 class Scheduler:
     """Runs a table of tasks at integer divisors of ``main_rate_hz``.
 
-    ``cpu_us`` is a monotonic CPU-time counter (µs, any origin) used only to measure
+    ``cpu_ns`` is a monotonic counter (integer ns, any origin) used only to measure
     task cost. A task that raises is counted and reported through ``on_error``; the
     loop itself never lets an exception escape (the vehicle must keep flying).
     """
@@ -64,13 +69,13 @@ class Scheduler:
         self,
         main_rate_hz: int,
         tasks: list[Task],
-        cpu_us: Callable[[], float],
+        cpu_ns: Callable[[], int],
         on_error: Callable[[str, Exception], None] | None = None,
     ) -> None:
         if main_rate_hz <= 0:
             raise SchedulerError(f"main rate must be positive, got {main_rate_hz}")
         self.main_rate_hz = main_rate_hz
-        self._cpu_us = cpu_us
+        self._cpu_ns = cpu_ns
         self._on_error = on_error
         self._slots: list[_Slot] = []
         names: set[str] = set()
@@ -90,10 +95,10 @@ class Scheduler:
             load = phase_load.setdefault(div, [0] * div)
             phase = min(range(div), key=lambda k: load[k]) if div > 1 else 0
             load[phase] += 1
-            self._slots.append(_Slot(task, div, phase))
+            self._slots.append(_Slot(task, div, phase, task.budget_us * 1000))
         self.tick_count = 0
         self.loop_overruns = 0
-        self._period_us = 1_000_000 / main_rate_hz
+        self._period_ns = 1_000_000_000 // main_rate_hz
 
     @property
     def tasks(self) -> list[Task]:
@@ -105,12 +110,12 @@ class Scheduler:
     def tick(self) -> None:
         """Run the tasks due on this tick, in table order."""
         n = self.tick_count
-        cpu = self._cpu_us
-        t_loop = cpu()
+        cpu = self._cpu_ns
+        t_loop = t0 = cpu()
         for slot in self._slots:
-            if slot.divisor != 1 and n % slot.divisor != slot.phase:
+            div = slot.divisor
+            if div != 1 and n % div != slot.phase:
                 continue
-            t0 = cpu()
             try:
                 slot.task.fn()
             except Exception as err:  # the loop must survive a faulty task
@@ -118,15 +123,19 @@ class Scheduler:
                 slot.stats.last_error = repr(err)
                 if self._on_error is not None:
                     self._on_error(slot.task.name, err)
-            dt = cpu() - t0
+            t1 = cpu()
+            dt = t1 - t0
+            t0 = t1
             st = slot.stats
             st.runs += 1
-            st.total_us += dt
-            if dt > st.max_us:
-                st.max_us = dt
-            if dt > slot.task.budget_us:
+            st.total_ns += dt
+            if dt > st.max_ns:
+                st.max_ns = dt
+                if dt > slot.budget_ns:
+                    st.overruns += 1
+            elif dt > slot.budget_ns:
                 st.overruns += 1
-        if cpu() - t_loop > self._period_us:
+        if t0 - t_loop > self._period_ns:
             self.loop_overruns += 1
         self.tick_count = n + 1
 

@@ -22,8 +22,8 @@ class _NullHal:
     def now_us(self) -> int:
         return 0
 
-    def cpu_time_us(self) -> float:
-        return 0.0
+    def cpu_time_ns(self) -> int:
+        return 0
 
     def storage_read(self, name: str) -> bytes | None:
         return None

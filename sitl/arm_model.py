@@ -7,10 +7,11 @@ agree and that PyBullet's inverse dynamics of this URDF equals the FCU's closed 
 
 The arm (paper, "Design with SolidWorks"): Delrin (ρ ≈ 1410 kg/m³) rotating base, two
 twin-plate main linkages and a wrist/gripper link, 1.92 kg in total, carrying up to
-0.78 kg. Lengths: the mount is 0.10 m below the body origin and the landing gear
-stands 0.45 m below it, so the grasp centre reaches 1.10 m below the body origin at full
-stretch, i.e. 0.3–0.5 m below the landing gear in useful bent-elbow poses, and folds
-to 0.32 m below the body origin (above the ground) when stowed.
+0.78 kg. Lengths: the mount is 0.10 m below the body origin and the landing-gear feet
+touch the ground 0.35 m below it (``sitl/airframe.py``), so the grasp centre reaches
+1.10 m below the body origin at full stretch (0.75 m below the gear) and 0.3–0.5 m
+below the gear in useful bent-elbow poses; stowed (FCU ``ARM_STOW_Jn``) it folds to
+0.25 m below the body origin, 0.10 m above the ground.
 
 Frames and names (see :mod:`fcu.arm.kinematics`): joint ``arm_j1`` (base yaw θ1) sits
 at ``mount_xyz`` in the parent link and rotates the FLU parent by π about x so that the
@@ -84,10 +85,10 @@ LINK_WIDTH_M = 0.03
 PACKAGE_SIDE_M = 0.08
 """The paper's package: 8 cm cube."""
 
-JOINT_LOWER_DEG = (-180.0, -10.0, -170.0, -170.0)
-JOINT_UPPER_DEG = (180.0, 190.0, 170.0, 170.0)
+JOINT_LOWER_DEG = (-180.0, -10.0, -175.0, -170.0)
+JOINT_UPPER_DEG = (180.0, 190.0, 175.0, 170.0)
 """Hard stops of θ1..θ4, deg (the FCU's ARM_Jn_MIN/MAX defaults equal these)."""
-JOINT_TAU_MAX_NM = (5.0, 25.0, 12.0, 5.0)
+JOINT_TAU_MAX_NM = (5.0, 25.0, 12.0, 3.0)
 """Stall torque of the θ1..θ4 servos, N·m (FCU ARM_Jn_TAU_MAX)."""
 JOINT_VEL_MAX_RAD_S = 3.0
 """Servo no-load speed, rad/s (URDF velocity limit)."""

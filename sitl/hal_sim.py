@@ -79,8 +79,8 @@ class SimHal:
     def now_us(self) -> int:
         return self.physics.t_us
 
-    def cpu_time_us(self) -> float:
-        return time.perf_counter_ns() * 1e-3
+    # The builtin itself: the scheduler calls it twice per task, so no Python wrapper.
+    cpu_time_ns = staticmethod(time.perf_counter_ns)
 
     # sensors
     def read_imu(self) -> ImuSample | None:

@@ -52,6 +52,7 @@ class QuadPhysics:
         self.client = pb.connect(pb.GUI if cfg.gui else pb.DIRECT)
         c = self.client
         self.dt = cfg.step_us * 1e-6
+        self._inv_dt = 1.0 / self.dt
         pb.setTimeStep(self.dt, physicsClientId=c)
         pb.setGravity(0.0, 0.0, -9.80665, physicsClientId=c)
         pb.setRealTimeSimulation(0, physicsClientId=c)
@@ -82,6 +83,8 @@ class QuadPhysics:
         self._vel_prev = self.vel_enu
         self.accel_enu: Vec3 = (0.0, 0.0, 0.0)
         self.rotor_thrust_n = (0.0, 0.0, 0.0, 0.0)
+        self._truth: VehicleState | None = None
+        self._truth_us = -1
 
     def close(self) -> None:
         if pb.isConnected(self.client):
@@ -105,53 +108,69 @@ class QuadPhysics:
         """Advance the world by one physics step."""
         af = self.af
         lag = self._lag
-        span = 1.0 / (af.pwm_max_us - af.pwm_min_us)
-        wmax = af.omega_max_rad_s
+        pmin = af.pwm_min_us
+        k_cmd = af.omega_max_rad_s / (af.pwm_max_us - pmin)
         kf = af.k_f
         om = self.omega
-        fz = tx = ty = tz = 0.0
-        thrusts = []
-        for i, (rx, ry, _rz, ys) in enumerate(self._rotors):
-            cmd = wmax * (self.pwm[i] - af.pwm_min_us) * span
-            w = cmd + (om[i] - cmd) * lag
-            om[i] = w
-            f = kf * w * w
-            thrusts.append(f)
-            fz += f
-            tx -= ry * f
-            ty += rx * f
-            tz += ys * af.yaw_coef_m * f
-        self.rotor_thrust_n = tuple(thrusts)
-        # Body FRD wrench -> FLU -> world ENU.
+        pwm = self.pwm
+        # Rotor speeds (exact first-order lag), thrusts, and the body wrench (FRD).
+        c0 = k_cmd * (pwm[0] - pmin)
+        c1 = k_cmd * (pwm[1] - pmin)
+        c2 = k_cmd * (pwm[2] - pmin)
+        c3 = k_cmd * (pwm[3] - pmin)
+        w0 = c0 + (om[0] - c0) * lag
+        w1 = c1 + (om[1] - c1) * lag
+        w2 = c2 + (om[2] - c2) * lag
+        w3 = c3 + (om[3] - c3) * lag
+        self.omega = [w0, w1, w2, w3]
+        f0, f1, f2, f3 = kf * w0 * w0, kf * w1 * w1, kf * w2 * w2, kf * w3 * w3
+        self.rotor_thrust_n = (f0, f1, f2, f3)
+        (x0, y0, _, s0), (x1, y1, _, s1), (x2, y2, _, s2), (x3, y3, _, s3) = self._rotors
+        fz = f0 + f1 + f2 + f3
+        tx = -(y0 * f0 + y1 * f1 + y2 * f2 + y3 * f3)
+        ty = x0 * f0 + x1 * f1 + x2 * f2 + x3 * f3
+        tz = af.yaw_coef_m * (s0 * f0 + s1 * f1 + s2 * f2 + s3 * f3)
+        # Drag against the air-relative velocity, per body axis (FLU).
         q = self.orn_xyzw
         q_wxyz = (q[3], q[0], q[1], q[2])
         vx, vy, vz = self.vel_enu
         wx, wy, wz = self.wind_enu_m_s
-        air_flu = quat_rotate_inv(q_wxyz, (vx - wx, vy - wy, vz - wz))
+        ax_, ay_, az_ = quat_rotate_inv(q_wxyz, (vx - wx, vy - wy, vz - wz))
         cq, cl = af.drag_quad_n_per_m2s2, af.drag_lin_n_per_m_s
-        drag = tuple(-(cq[k] * abs(air_flu[k]) + cl[k]) * air_flu[k] for k in range(3))
-        f_flu = (drag[0], drag[1], fz + drag[2])
-        f_w = quat_rotate(q_wxyz, f_flu)
+        dx = -(cq[0] * abs(ax_) + cl[0]) * ax_
+        dy = -(cq[1] * abs(ay_) + cl[1]) * ay_
+        dz = -(cq[2] * abs(az_) + cl[2]) * az_
+        # Body FRD -> FLU -> world ENU.
+        f_w = quat_rotate(q_wxyz, (dx, dy, fz + dz))
         ex = self.external_force_enu_n
         f_w = (f_w[0] + ex[0], f_w[1] + ex[1], f_w[2] + ex[2])
         t_w = quat_rotate(q_wxyz, (tx, -ty, -tz))
         c = self.client
-        pb.applyExternalForce(self.body, -1, f_w, self.pos_enu, pb.WORLD_FRAME, physicsClientId=c)
-        pb.applyExternalTorque(self.body, -1, t_w, pb.WORLD_FRAME, physicsClientId=c)
+        body = self.body
+        pb.applyExternalForce(body, -1, f_w, self.pos_enu, pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalTorque(body, -1, t_w, pb.WORLD_FRAME, physicsClientId=c)
         pb.stepSimulation(physicsClientId=c)
         self.t_us += self.cfg.step_us
-        self._read_state()
-        v0, v1 = self._vel_prev, self.vel_enu
-        inv = 1.0 / self.dt
+        self.pos_enu, self.orn_xyzw = pb.getBasePositionAndOrientation(body, physicsClientId=c)
+        v1, self.angvel_enu = pb.getBaseVelocity(body, physicsClientId=c)
+        v0 = self._vel_prev
+        inv = self._inv_dt
         self.accel_enu = ((v1[0] - v0[0]) * inv, (v1[1] - v0[1]) * inv, (v1[2] - v0[2]) * inv)
+        self.vel_enu = v1
         self._vel_prev = v1
 
     def truth(self) -> VehicleState:
-        """The true state at the body origin in the FCU's frames (NED about the world origin, FRD)."""
+        """The true state at the body origin in the FCU's frames (NED about the world origin, FRD).
+
+        Built once per physics step and shared by every reader of that step.
+        """
+        if self._truth_us == self.t_us and self._truth is not None:
+            return self._truth
         q = self.orn_xyzw
         q_wxyz = (q[3], q[0], q[1], q[2])
         rate_flu = quat_rotate_inv(q_wxyz, self.angvel_enu)
-        return VehicleState(
+        self._truth_us = self.t_us
+        self._truth = VehicleState(
             self.t_us,
             enu_to_ned(self.pos_enu),
             enu_to_ned(self.vel_enu),
@@ -159,6 +178,7 @@ class QuadPhysics:
             pb_quat_to_ned_frd(q),
             flu_to_frd(rate_flu),
         )
+        return self._truth
 
     def total_mass_kg(self) -> float:
         c = self.client

@@ -74,8 +74,9 @@ class Simulation:
             for obs in self.observers:
                 obs(self)
         ph.step()
-        if self.suite is not None:
-            self.suite.step(ph.truth())
+        suite = self.suite
+        if suite is not None and ph.t_us >= suite.next_due_us:
+            suite.step(ph.truth())
         if self.battery is not None and ph.t_us >= self._next_battery_us:
             self._next_battery_us += self._battery_period_us
             v = self.battery.voltage_v

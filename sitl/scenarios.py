@@ -18,6 +18,10 @@ from sitl.runner import SimConfig, Simulation
 
 Vec3 = tuple[float, float, float]
 
+# MathWorks "Quadcopter Payload Delivery" example, path 1: x/y horizontal (x east, y north), z up (m).
+DELIVERY_PATH_1: tuple[Vec3, ...] = ((-2.0, -2.0, 0.14), (-2.0, -2.0, 6.0), (0.0, 0.0, 6.0), (2.0, 0.0, 6.0),
+                                     (5.0, 0.0, 0.14))
+
 
 @dataclass
 class FlightRecord:

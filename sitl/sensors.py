@@ -744,6 +744,11 @@ class SensorSuite:
         self._baro_out: BaroSample | None = None
         self._mag_out: MagSample | None = None
 
+    @property
+    def next_due_us(self) -> int:
+        """Earliest time (µs) at which :meth:`step` has anything to do; callers may skip it before then."""
+        return self._next_due_us
+
     def step(self, truth: VehicleState) -> None:
         """Advance to ``truth.t_us`` (µs, non-decreasing): make and release the samples now due."""
         if truth.t_us < self._next_due_us:

@@ -161,7 +161,8 @@ def planar(q: JointAngles) -> Planar:
     return (q[1], q[2], q[3])
 
 
-def _mass_matrix(k: PlanarCoefficients, q: Planar) -> Mat3:
+def mass_matrix_k(k: PlanarCoefficients, q: Planar) -> Mat3:
+    """M(q), kg·m², from precomputed coefficients (per-tick path)."""
     # M = Sᵀ K S: M_ij = Σ_{m≥i} Σ_{n≥j} K_mn, with K_ij = k_ij cos(a_i − a_j).
     b12 = k.k12 * math.cos(q[1])
     b13 = k.k13 * math.cos(q[1] + q[2])
@@ -194,12 +195,10 @@ def _coriolis_abs(k: PlanarCoefficients, q: Planar, qd: Planar) -> tuple[Mat3, P
 
 def mass_matrix(q: Planar, model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0) -> Mat3:
     """Joint-space inertia M(q), kg·m² (3x3, symmetric positive definite)."""
-    return _mass_matrix(coefficients(model, payload_kg), q)
+    return mass_matrix_k(coefficients(model, payload_kg), q)
 
 
-def coriolis_matrix(
-    q: Planar, qd: Planar, model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0
-) -> Mat3:
+def coriolis_matrix(q: Planar, qd: Planar, model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0) -> Mat3:
     """Coriolis/centrifugal matrix C(q, q̇), kg·m²/s, with Ṁ − 2C skew-symmetric."""
     ca, _ = _coriolis_abs(coefficients(model, payload_kg), q, qd)
     # C = Sᵀ C_a S: C_ij = Σ_{m≥i} Σ_{n≥j} (C_a)_mn.
@@ -211,7 +210,8 @@ def coriolis_matrix(
     )
 
 
-def _coriolis_vector(k: PlanarCoefficients, q: Planar, qd: Planar) -> Planar:
+def coriolis_vector_k(k: PlanarCoefficients, q: Planar, qd: Planar) -> Planar:
+    """C(q, q̇) q̇, N·m, from precomputed coefficients (per-tick path)."""
     w1 = qd[0]
     w2 = w1 + qd[1]
     w3 = w2 + qd[2]
@@ -225,14 +225,13 @@ def _coriolis_vector(k: PlanarCoefficients, q: Planar, qd: Planar) -> Planar:
     return (c1 + c2 + c3, c2 + c3, c3)
 
 
-def coriolis_vector(
-    q: Planar, qd: Planar, model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0
-) -> Planar:
+def coriolis_vector(q: Planar, qd: Planar, model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0) -> Planar:
     """C(q, q̇) q̇, N·m."""
-    return _coriolis_vector(coefficients(model, payload_kg), q, qd)
+    return coriolis_vector_k(coefficients(model, payload_kg), q, qd)
 
 
-def _gravity_vector(k: PlanarCoefficients, q: Planar, g_plane: tuple[float, float]) -> Planar:
+def gravity_vector_k(k: PlanarCoefficients, q: Planar, g_plane: tuple[float, float]) -> Planar:
+    """G(q), N·m, from precomputed coefficients (per-tick path)."""
     gx, gy = g_plane
     a1 = q[0]
     a2 = a1 + q[1]
@@ -250,7 +249,7 @@ def gravity_vector(
     g_plane: tuple[float, float] = LEVEL_GRAVITY_PLANE,
 ) -> Planar:
     """G(q) = ∂V/∂q, N·m: the joint torques that hold the arm still against gravity."""
-    return _gravity_vector(coefficients(model, payload_kg), q, g_plane)
+    return gravity_vector_k(coefficients(model, payload_kg), q, g_plane)
 
 
 def inverse_dynamics(
@@ -263,9 +262,9 @@ def inverse_dynamics(
 ) -> Planar:
     """Joint torques τ = M(q) q̈ + C(q, q̇) q̇ + G(q), N·m, for (θ2, θ3, θ4)."""
     k = coefficients(model, payload_kg)
-    m = _mass_matrix(k, q)
-    c = _coriolis_vector(k, q, qd)
-    g = _gravity_vector(k, q, g_plane)
+    m = mass_matrix_k(k, q)
+    c = coriolis_vector_k(k, q, qd)
+    g = gravity_vector_k(k, q, g_plane)
     return (
         m[0][0] * qdd[0] + m[0][1] * qdd[1] + m[0][2] * qdd[2] + c[0] + g[0],
         m[1][0] * qdd[0] + m[1][1] * qdd[1] + m[1][2] * qdd[2] + c[1] + g[1],
@@ -300,9 +299,9 @@ def forward_dynamics(
 ) -> Planar:
     """Joint accelerations q̈ = M⁻¹ (τ − C q̇ − G), rad/s²."""
     k = coefficients(model, payload_kg)
-    c = _coriolis_vector(k, q, qd)
-    g = _gravity_vector(k, q, g_plane)
-    return solve_spd3(_mass_matrix(k, q), (tau[0] - c[0] - g[0], tau[1] - c[1] - g[1], tau[2] - c[2] - g[2]))
+    c = coriolis_vector_k(k, q, qd)
+    g = gravity_vector_k(k, q, g_plane)
+    return solve_spd3(mass_matrix_k(k, q), (tau[0] - c[0] - g[0], tau[1] - c[1] - g[1], tau[2] - c[2] - g[2]))
 
 
 def kinetic_energy(q: Planar, qd: Planar, model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0) -> float:
@@ -348,9 +347,7 @@ def _first_moment_plane(k: PlanarCoefficients, q: Planar) -> tuple[float, float]
     )
 
 
-def com_and_mass(
-    q: JointAngles, payload_kg: float = 0.0, model: ArmInertia = DEFAULT_ARM
-) -> tuple[Vec3, float]:
+def com_and_mass(q: JointAngles, payload_kg: float = 0.0, model: ArmInertia = DEFAULT_ARM) -> tuple[Vec3, float]:
     """Centre of mass of arm plus package in frame A (m) and their total mass (kg).
 
     The rotating base (on the yaw axis at the mount point) is included.
@@ -447,8 +444,8 @@ def mount_wrench(
     sx, sy = _first_moment_plane(k, qp)
     r = (sx * c1, sx * s1, sy)  # m c, kg·m
     grav_moment = (r[1] * gz - r[2] * gy, r[2] * gx - r[0] * gz, r[0] * gy - r[1] * gx)
-    m = _mass_matrix(k, qp)
-    cv = _coriolis_vector(k, qp, qd)
+    m = mass_matrix_k(k, qp)
+    cv = coriolis_vector_k(k, qp, qd)
     hdot = m[0][0] * qdd[0] + m[0][1] * qdd[1] + m[0][2] * qdd[2] + cv[0]
     moment = (grav_moment[0] - hdot * s1, grav_moment[1] + hdot * c1, grav_moment[2])
     return force, moment

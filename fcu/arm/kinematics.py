@@ -290,9 +290,7 @@ def wrist_angles(q: JointAngles, task: np.ndarray, geom: ArmGeometry = ArmGeomet
     E = Rinv @ np.asarray(task, dtype=float)
     offset = float(np.linalg.norm(E[:3, 3]))
     if offset > E_TRANSLATION_TOL_M:
-        raise UnreachableError(
-            f"task position is {offset:.4f} m from the tip of link 3; solve the position first"
-        )
+        raise UnreachableError(f"task position is {offset:.4f} m from the tip of link 3; solve the position first")
     # E = Rz(φ1) Ry(−φ2) Rz(φ3): e33 = cos φ2, (e13, e23) = −sin φ2 (cos φ1, sin φ1),
     # (e31, e32) = sin φ2 (cos φ3, −sin φ3).
     s2 = math.hypot(E[0, 2], E[1, 2])

@@ -83,7 +83,6 @@ from fcu.geometry import (
     quat_rotate,
     quat_to_dcm,
     quat_to_euler,
-    quat_to_rotvec,
     wrap_pi,
 )
 from fcu.messages import BaroSample, GnssSample, ImuSample, MagSample, Quat, Vec3, VehicleState
@@ -172,7 +171,29 @@ ARM_MIN_AIDED_US = 1_000_000  # GNSS-aided for at least this long before arming,
 ATT_FLAG_MAX_TILT_STD_RAD = 0.2  # attitude flag drops above this tilt σ, rad
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_NEVER_US = 2**62  # "no sample queued" sentinel time, µs
 _I3 = np.eye(3)
+_EYE15 = np.eye(N_STATES)
+_EYE15.setflags(write=False)
+
+
+def _flat(i: int, j: int) -> int:
+    return N_STATES * i + j
+
+
+# Flat indices of the non-identity entries of the transition matrix F, in the order that
+# Eskf._predict_covariance lists their values: F_pv, F_θg (diagonals), F_pθ, F_vθ, F_pa, F_va, F_θθ.
+_F_IDX = np.array(
+    [_flat(i, i + 3) for i in range(3)] + [_flat(i + 6, i + 9) for i in range(3)]
+    + [_flat(i, 6 + j) for i in range(3) for j in range(3)]
+    + [_flat(3 + i, 6 + j) for i in range(3) for j in range(3)]
+    + [_flat(i, 12 + j) for i in range(3) for j in range(3)]
+    + [_flat(3 + i, 12 + j) for i in range(3) for j in range(3)]
+    + [_flat(6 + i, 6 + j) for i in range(3) for j in range(3)]
+)
+# Flat indices of the process-noise entries: diagonal (15), then position-velocity cross terms (6).
+_Q_IDX = np.array([_flat(i, i) for i in range(N_STATES)]
+                  + [_flat(i, i + 3) for i in range(3)] + [_flat(i + 3, i) for i in range(3)])
 
 
 # --------------------------------------------------------------------------------------
@@ -304,17 +325,23 @@ def skew(v: Vec3 | np.ndarray) -> np.ndarray:
 def joseph_update(
     P: np.ndarray, H: np.ndarray, R: np.ndarray, innovation: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One linear Kalman measurement update in Joseph form [Solà §6.1, eq. for P ← (I-KH)P(I-KH)ᵀ + KRKᵀ].
+    """One linear Kalman measurement update with the Joseph-form covariance [Solà §6.1].
 
+    K = P Hᵀ (H P Hᵀ + R)⁻¹, δx = K·innovation, P⁺ = (I - KH) P (I - KH)ᵀ + K R Kᵀ, symmetrised.
     P (n x n) prior covariance, H (m x n) measurement Jacobian, R (m x m) measurement
-    covariance, innovation (m,) = z - h(x). Returns (dx (n,), P_post (n x n) symmetrised).
+    covariance, innovation (m,) = z - h(x), all in the measurement's units.
+    Returns (δx (n,), P⁺ (n x n)).
     """
     PHt = P @ H.T
-    S = H @ PHt + R
-    K = np.linalg.solve(S, PHt.T).T  # K = P Hᵀ S⁻¹ (S symmetric)
-    IKH = np.eye(P.shape[0]) - K @ H
-    P_post = IKH @ P @ IKH.T + K @ R @ K.T
-    return K @ innovation, 0.5 * (P_post + P_post.T)
+    if H.shape[0] == 1:  # scalar measurement: no matrix inverse
+        K = PHt * (1.0 / (float(H[0] @ PHt[:, 0]) + float(R[0, 0])))
+    else:
+        K = PHt @ np.linalg.inv(H @ PHt + R)
+    A = _EYE15 - K @ H if P.shape[0] == N_STATES else np.eye(P.shape[0]) - K @ H
+    P_post = A @ P @ A.T + K @ R @ K.T
+    P_post += P_post.T
+    P_post *= 0.5
+    return K @ innovation, P_post
 
 
 def _integrate(p: Vec3, v: Vec3, q: Quat, w: Vec3, f: Vec3, dt: float) -> tuple[Vec3, Vec3, Quat, Vec3]:
@@ -416,6 +443,7 @@ class Eskf:
         self._baro_q: deque[BaroSample] = deque()
         self._mag_q: deque[MagSample] = deque()
         self._last_meas_t = {"gnss": -1, "baro": -1, "mag": -1}
+        self._next_meas_us = _NEVER_US  # earliest validity time among the queue heads, µs
         # aiding bookkeeping (sample-time µs)
         self._aided = False
         self._aided_since = 0
@@ -596,13 +624,15 @@ class Eskf:
         self._last_meas_t[sensor] = t_us
         return True
 
-    def _enqueue(self, q: deque, sample: object, max_len: int) -> None:
+    def _enqueue(self, q: deque, sample: GnssSample | BaroSample | MagSample, max_len: int) -> None:
         if not self._aligned:
             return
         if len(q) >= max_len:
             q.popleft()
             self.counters.meas_queue_overflow += 1
         q.append(sample)
+        if sample.t_us < self._next_meas_us:
+            self._next_meas_us = sample.t_us
 
     # ---------------------------------------------------------------- alignment
     def _align_step(self, t: int, gyro: Vec3, accel: Vec3) -> None:
@@ -701,8 +731,8 @@ class Eskf:
         """Integrate the present-time output state; store it in the history. Returns NED specific force."""
         qo = self._qo
         ac = self._att_corr
-        if ac is not _ZERO3:
-            qo = quat_mul(quat_from_rotvec(ac), qo)
+        if ac is not _ZERO3:  # small world-frame correction rotation: Exp(c) ≈ (1, c/2), renormalised below
+            qo = quat_mul((1.0, 0.5 * ac[0], 0.5 * ac[1], 0.5 * ac[2]), qo)
             self._att_corr = _ZERO3
         po, vo, qo, a_sf = _integrate(self._po, self._vo, qo, w, f, dt)
         self._po, self._vo, self._qo = po, vo, qo
@@ -746,36 +776,42 @@ class Eskf:
         specific-force velocity change: F_pv = I·T, F_vθ = -[Δv]× R0, F_pθ = ½T·F_vθ,
         F_va = -R0·T, F_pa = -½T²·R0, F_θθ = ΔRᵀ, F_θg = -I·T; Q from the noise densities
         integrated over T (velocity σ_a²T, position σ_a²T³/3, cross σ_a²T²/2, attitude σ_g²T,
-        biases σ²T).
+        biases σ²T). F is assembled from floats in one indexed store (numpy call overhead
+        dominates a 15x15 product in CPython).
         """
         T = self._acc_T
         if self._acc_n == 0 or T <= 0.0:
             return
         prm = self.params
-        R0 = np.array(quat_to_dcm(self._acc_q0))
-        dR = np.array(quat_to_dcm(quat_mul(quat_conj(self._acc_q0), self._q)))
-        F_vth = -skew(self._acc_dv) @ R0
-        F = np.eye(N_STATES)
-        F[0, 3] = F[1, 4] = F[2, 5] = T
-        F[0:3, 6:9] = 0.5 * T * F_vth
-        F[3:6, 6:9] = F_vth
-        F[0:3, 12:15] = -0.5 * T * T * R0
-        F[3:6, 12:15] = -T * R0
-        F[6:9, 6:9] = dR.T
-        F[6, 9] = F[7, 10] = F[8, 11] = -T
+        q0 = self._acc_q0
+        r = quat_to_dcm(q0)
+        dr = quat_to_dcm(quat_mul(quat_conj(q0), self._q))
+        dvx, dvy, dvz = self._acc_dv
+        # F_vθ[:, j] = -(Δv × R0[:, j])
+        fvt = [
+            dvz * r[1][0] - dvy * r[2][0], dvz * r[1][1] - dvy * r[2][1], dvz * r[1][2] - dvy * r[2][2],
+            dvx * r[2][0] - dvz * r[0][0], dvx * r[2][1] - dvz * r[0][1], dvx * r[2][2] - dvz * r[0][2],
+            dvy * r[0][0] - dvx * r[1][0], dvy * r[0][1] - dvx * r[1][1], dvy * r[0][2] - dvx * r[1][2],
+        ]
+        hT = 0.5 * T
+        r0 = [*r[0], *r[1], *r[2]]
+        vals = [T, T, T, -T, -T, -T]
+        vals += [x * hT for x in fvt]
+        vals += fvt
+        vals += [-x * hT * T for x in r0]
+        vals += [-x * T for x in r0]
+        vals += [dr[0][0], dr[1][0], dr[2][0], dr[0][1], dr[1][1], dr[2][1], dr[0][2], dr[1][2], dr[2][2]]
+        F = _EYE15.copy()
+        F.flat[_F_IDX] = vals
         P = F @ self._P @ F.T
         qa = prm.accel_noise**2
-        qp, qpv, qv = qa * T**3 / 3.0, qa * T * T / 2.0, qa * T
+        qp, qpv, qv = qa * T**3 / 3.0, qa * T * hT, qa * T
         qg, qbg, qba = prm.gyro_noise**2 * T, prm.gyro_bias_noise**2 * T, prm.accel_bias_noise**2 * T
-        for i in range(3):
-            P[i, i] += qp
-            P[i, i + 3] += qpv
-            P[i + 3, i] += qpv
-            P[i + 3, i + 3] += qv
-            P[i + 6, i + 6] += qg
-            P[i + 9, i + 9] += qbg
-            P[i + 12, i + 12] += qba
-        self._P = 0.5 * (P + P.T)
+        P.flat[_Q_IDX] += [qp, qp, qp, qv, qv, qv, qg, qg, qg, qbg, qbg, qbg, qba, qba, qba,
+                           qpv, qpv, qpv, qpv, qpv, qpv]
+        P += P.T
+        P *= 0.5
+        self._P = P
         self._condition_covariance()
         self._acc_T = 0.0
         self._acc_n = 0
@@ -783,18 +819,24 @@ class Eskf:
         self._acc_q0 = self._q
 
     def _condition_covariance(self, check_pd: bool = False) -> None:
-        """Keep P finite, symmetric and positive definite (defensive; Joseph form should already)."""
+        """Keep P finite, symmetric and positive definite (defensive; Joseph form should already).
+
+        Fast path: one check that every variance lies in [MIN_VARIANCE, MAX_VARIANCES] (a NaN
+        fails it). Variances above the cap are scaled down by the congruence D P D with
+        D = diag(min(1, √(max/var))), which keeps P positive semi-definite; a variance at or
+        below zero, or a non-finite P, triggers an eigenvalue repair. ``check_pd`` adds a
+        Cholesky test (used at the 10 Hz GNSS update).
+        """
         P = self._P
         d = P.diagonal()
-        if not np.all(np.isfinite(P)) or np.any(d <= 0.0):
-            self._repair_covariance()
-            return
-        if np.any(d > MAX_VARIANCES):
-            # Congruence D P D with D = diag(min(1, √(max/var))) caps variances and keeps P PSD.
-            s = np.sqrt(np.minimum(1.0, MAX_VARIANCES / d))
-            P *= np.outer(s, s)
-        if np.any(d < MIN_VARIANCE):
-            P[np.diag_indices(N_STATES)] = np.maximum(d, MIN_VARIANCE)
+        if not ((d > MIN_VARIANCE) & (d < MAX_VARIANCES)).all():
+            if not np.all(np.isfinite(P)) or np.any(d <= 0.0):
+                self._repair_covariance()
+                return
+            if np.any(d > MAX_VARIANCES):
+                s = np.sqrt(np.minimum(1.0, MAX_VARIANCES / d))
+                P *= np.outer(s, s)
+            P[np.diag_indices(N_STATES)] = np.maximum(P.diagonal(), MIN_VARIANCE)
         if check_pd:
             try:
                 np.linalg.cholesky(P)
@@ -827,10 +869,17 @@ class Eskf:
         dp = ((p[0] - pr[0] - cp[0]) * gain, (p[1] - pr[1] - cp[1]) * gain, (p[2] - pr[2] - cp[2]) * gain)
         dv = ((v[0] - vr[0] - cv[0]) * gain, (v[1] - vr[1] - cv[1]) * gain, (v[2] - vr[2] - cv[2]) * gain)
         self._shift_output(dp, dv)
-        delay_s = max(int(self.params.gps_delay_ms) * 1e-3, dt)
-        k = OUTPUT_ATT_GAIN / delay_s * dt
-        e = quat_to_rotvec(quat_mul(self._q, quat_conj(qh)))  # world-frame attitude error, rad
-        self._att_corr = (e[0] * k, e[1] * k, e[2] * k)
+        # World-frame attitude error q ⊗ q_hist*, as a rotation vector ≈ 2·vec (sign-fixed to w ≥ 0):
+        # the error is a fraction of a degree, where the small-angle form is exact to <1e-6 relative.
+        w0, x0, y0, z0 = self._q
+        w1, x1, y1, z1 = qh
+        ew = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+        k = 2.0 * OUTPUT_ATT_GAIN / max(int(self.params.gps_delay_ms) * 1e-3, dt) * dt
+        if ew < 0.0:
+            k = -k
+        self._att_corr = ((-w0 * x1 + x0 * w1 - y0 * z1 + z0 * y1) * k,
+                          (-w0 * y1 + x0 * z1 + y0 * w1 - z0 * x1) * k,
+                          (-w0 * z1 - x0 * y1 + y0 * x1 + z0 * w1) * k)
 
     def _shift_output(self, dp: Vec3, dv: Vec3) -> None:
         """Add dp (m), dv (m/s) to the present output and, through the running sums, to its history."""
@@ -844,31 +893,34 @@ class Eskf:
     def _fuse_due(self) -> None:
         """Fuse, in time order, every queued sample whose validity time is at or before the horizon."""
         t = self._t
-        gq, bq, mq = self._gnss_q, self._baro_q, self._mag_q
-        while True:
-            best = None
-            tb = t + 1
-            for q in (gq, bq, mq):
-                if q and q[0].t_us < tb:
-                    best, tb = q, q[0].t_us
-            if best is None:
-                break
-            sample = best.popleft()
-            if t - sample.t_us > MEAS_MAX_LATE_US:
-                self.counters.meas_stale += 1
-                continue
-            self._predict_covariance()
-            if best is gq:
-                self._fuse_gnss(sample)
-            elif best is bq:
-                self._fuse_baro(sample)
-            else:
-                self._fuse_mag(sample)
-        if self._aided and t - self._last_gnss_rx > AID_LOSS_TIMEOUT_US:
-            self._aided = False
-            self.counters.aid_losses += 1
-            self._const_pos_hold = (self._p[0], self._p[1])
-        if not self._aided and t - self._last_const_pos >= CONST_POS_INTERVAL_US:
+        if t >= self._next_meas_us:
+            gq, bq, mq = self._gnss_q, self._baro_q, self._mag_q
+            while True:
+                best = None
+                tb = t + 1
+                for q in (gq, bq, mq):
+                    if q and q[0].t_us < tb:
+                        best, tb = q, q[0].t_us
+                if best is None:
+                    break
+                sample = best.popleft()
+                if t - sample.t_us > MEAS_MAX_LATE_US:
+                    self.counters.meas_stale += 1
+                    continue
+                self._predict_covariance()
+                if best is gq:
+                    self._fuse_gnss(sample)
+                elif best is bq:
+                    self._fuse_baro(sample)
+                else:
+                    self._fuse_mag(sample)
+            self._next_meas_us = min((q[0].t_us for q in (gq, bq, mq) if q), default=_NEVER_US)
+        if self._aided:
+            if t - self._last_gnss_rx > AID_LOSS_TIMEOUT_US:
+                self._aided = False
+                self.counters.aid_losses += 1
+                self._const_pos_hold = (self._p[0], self._p[1])
+        elif t - self._last_const_pos >= CONST_POS_INTERVAL_US:
             self._last_const_pos = t
             self._predict_covariance()
             hp = self._const_pos_hold
@@ -879,28 +931,31 @@ class Eskf:
     def _fuse(self, H: np.ndarray, R: np.ndarray, y: np.ndarray, check_pd: bool = False) -> bool:
         """Joseph update, injection and reset; False (nothing changed) if the result is not finite."""
         dx, P = joseph_update(self._P, H, R, y)
-        if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(P))):
+        # One reduction each: a sum is finite only if every element is (NaN/inf propagate).
+        if not (math.isfinite(float(dx.sum())) and math.isfinite(float(P.sum()))):
             self.counters.bad_updates += 1
             return False
         self._P = P
-        self._inject(dx)
+        self._inject(dx.tolist())
         self._condition_covariance(check_pd)
         return True
 
-    def _inject(self, dx: np.ndarray) -> None:
-        """x ← x ⊕ δx [Solà §6.2], then P ← G P Gᵀ with G_θθ = I - [½δθ]× [Solà §6.3.1]."""
-        d = dx.tolist()
+    def _inject(self, d: list[float]) -> None:
+        """x ← x ⊕ δx [Solà §6.2], then P ← G P Gᵀ with G_θθ = I - [½δθ]× [Solà §6.3.1].
+
+        G differs from I only in the attitude block, so only those rows and columns are touched.
+        """
         p, v, bg, ba = self._p, self._v, self._bg, self._ba
         self._p = (p[0] + d[0], p[1] + d[1], p[2] + d[2])
         self._v = (v[0] + d[3], v[1] + d[4], v[2] + d[5])
-        dth = (d[6], d[7], d[8])
-        self._q = quat_normalize(quat_mul(self._q, quat_from_rotvec(dth)))
+        self._q = quat_normalize(quat_mul(self._q, quat_from_rotvec((d[6], d[7], d[8]))))
         self._bg = (bg[0] + d[9], bg[1] + d[10], bg[2] + d[11])
         self._ba = (ba[0] + d[12], ba[1] + d[13], ba[2] + d[14])
         self._acc_q0 = self._q
-        G = _I3 - skew((0.5 * dth[0], 0.5 * dth[1], 0.5 * dth[2]))
+        hx, hy, hz = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]
+        G = np.array(((1.0, hz, -hy), (-hz, 1.0, hx), (hy, -hx, 1.0)))  # I - [½δθ]×
         P = self._P
-        P[6:9, :] = G @ P[6:9, :]
+        P[6:9] = G @ P[6:9]
         P[:, 6:9] = P[:, 6:9] @ G.T
 
     def _fuse_gnss(self, s: GnssSample) -> None:

@@ -8,8 +8,7 @@ terms of MAVLink's ``EKF_STATUS_REPORT`` so failsafes and telemetry can use it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from fcu.messages import BaroSample, GnssSample, ImuSample, MagSample, VehicleState
 
@@ -39,8 +38,7 @@ EKF_FLAGS_ALL_GOOD = (
 )
 
 
-@dataclass(frozen=True, slots=True)
-class SensorInputs:
+class SensorInputs(NamedTuple):
     """Newest samples for one estimator update; ``None`` where no new sample arrived."""
 
     t_us: int
@@ -51,8 +49,7 @@ class SensorInputs:
     truth: VehicleState | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class EstimatorHealth:
+class EstimatorHealth(NamedTuple):
     """Health in EKF_STATUS_REPORT terms.
 
     flags: EKF_STATUS_FLAGS bitmask. *_ratio: innovation test ratios (innovation²

@@ -6,12 +6,12 @@ from fcu.scheduler import Scheduler, SchedulerError, Task
 
 
 class FakeCpu:
-    """A CPU counter the test advances by hand (µs)."""
+    """A CPU counter the test advances by hand (ns)."""
 
     def __init__(self) -> None:
-        self.t = 0.0
+        self.t = 0
 
-    def __call__(self) -> float:
+    def __call__(self) -> int:
         return self.t
 
 
@@ -61,10 +61,10 @@ def test_counts_overruns_against_budget():
     cpu = FakeCpu()
 
     def slow() -> None:
-        cpu.t += 50.0
+        cpu.t += 50_000
 
     def fast() -> None:
-        cpu.t += 5.0
+        cpu.t += 5_000
 
     sch = Scheduler(400, [Task("slow", slow, 400, 20), Task("fast", fast, 400, 20)], cpu)
     for _ in range(10):

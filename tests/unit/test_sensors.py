@@ -7,7 +7,6 @@ yet tight enough that a wrong scale (√dt for 1/√dt, a missing √2, a sign) 
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 
@@ -84,7 +83,7 @@ def imu_series(model: ImuModel, n: int, dt_us: int, state: VehicleState | None =
     s = state or truth()
     out = np.empty((n, 6))
     for k in range(n):
-        m = model.sample(dataclasses.replace(s, t_us=k * dt_us), dt_us)
+        m = model.sample(s._replace(t_us=k * dt_us), dt_us)
         out[k, :3] = m.gyro_frd_rad_s
         out[k, 3:] = m.accel_frd_m_s2
     return out
@@ -231,7 +230,7 @@ def run_suite(suite: SensorSuite, t_end_us: int, t_start_us: int = 0, state: Veh
     """Step ``suite`` at 1 kHz over [t_start, t_end); yield (t_us, gnss, baro, mag) pops."""
     s = state or truth()
     for t in range(t_start_us, t_end_us, PHYSICS_DT_US):
-        suite.step(dataclasses.replace(s, t_us=t))
+        suite.step(s._replace(t_us=t))
         yield t, suite.pop_gnss(), suite.pop_baro(), suite.pop_mag()
 
 
@@ -262,7 +261,7 @@ def test_gnss_profile_noise_statistics(name: str) -> None:
     vel = np.empty((n, 3))
     state = truth(pos=(10.0, -20.0, -30.0), vel=(1.0, 2.0, -0.5))
     for k in range(n):
-        s = model.measure(dataclasses.replace(state, t_us=k * 100_000))
+        s = model.measure(state._replace(t_us=k * 100_000))
         assert s is not None
         pos[k] = np.subtract(s.pos_ned_m, state.pos_ned_m)
         vel[k] = np.subtract(s.vel_ned_m_s, state.vel_ned_m_s)
@@ -352,7 +351,7 @@ def test_gnss_glitch_offsets_position_only() -> None:
     state = truth(pos=(1.0, 2.0, -3.0), vel=(4.0, 5.0, 6.0))
     assert model.measure(state).pos_ned_m == pytest.approx(state.pos_ned_m)
     cfg.glitch_n, cfg.glitch_e, cfg.glitch_d = 50.0, -20.0, 5.0
-    s = model.measure(dataclasses.replace(state, t_us=100_000))
+    s = model.measure(state._replace(t_us=100_000))
     assert s.pos_ned_m == pytest.approx((51.0, -18.0, 2.0))
     assert s.vel_ned_m_s == pytest.approx(state.vel_ned_m_s)
 
@@ -626,9 +625,9 @@ def test_samples_hold_plain_python_numbers() -> None:
     kinds = {type(s) for s in samples}
     assert len(kinds) == 5
     for s in samples:
-        for f in dataclasses.fields(s):
-            v = getattr(s, f.name)
-            assert _plain(v), f"{type(s).__name__}.{f.name} is {type(v)}"
+        for name in s._fields:
+            v = getattr(s, name)
+            assert _plain(v), f"{type(s).__name__}.{name} is {type(v)}"
         assert type(s.t_us) is int
 
 

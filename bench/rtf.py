@@ -1,0 +1,129 @@
+"""Real-time factor of the full stack: physics 1 kHz, FCU 400 Hz, sensors on, one process.
+
+    python bench/rtf.py --json [--seconds 60]
+
+Flies take-off, a square of waypoints and a landing for at least --seconds of
+simulated time. A first, plain run gives the real-time factor; a second run with
+timers around the FCU tick, the physics step and the sensors gives the breakdown,
+and the FCU's own scheduler table gives the per-task cost. Prints a JSON object as
+the last stdout line and updates docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.common import machine_note, print_json, update_doc_section  # noqa: E402
+from fcu.trajectory import Waypoint  # noqa: E402
+from sitl.runner import SimConfig, Simulation  # noqa: E402
+
+
+def _mission(sim: Simulation, seconds: float) -> None:
+    c = sim.fcu
+    sim.run_until(lambda: c.health().arm_ready, 30.0)
+    c.arm()
+    c.takeoff(5.0)
+    sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 30.0)
+    z = c.ref.pos_ned_m[2]
+    square = [Waypoint((10.0, 0.0, z)), Waypoint((10.0, 10.0, z)), Waypoint((0.0, 10.0, z)), Waypoint((0.0, 0.0, z))]
+    t_land = seconds - 8.0
+    while sim.t_us * 1e-6 < t_land:
+        c.fly_waypoints(square, 2.0)
+        sim.run_until(lambda: c.guided.done(sim.t_us) or sim.t_us * 1e-6 >= t_land, 120.0)
+    c.land()
+    sim.run_until(lambda: not c.armed, 60.0, raise_on_timeout=False)
+    if sim.t_us * 1e-6 < seconds:
+        sim.run_for(seconds - sim.t_us * 1e-6)
+
+
+def plain_run(seconds: float, seed: int) -> tuple[float, float]:
+    sim = Simulation(SimConfig(sensors=True, seed=seed))
+    t0 = time.perf_counter()
+    _mission(sim, seconds)
+    wall = time.perf_counter() - t0
+    sim_s = sim.t_us * 1e-6
+    sim.close()
+    return sim_s / wall, sim_s
+
+
+def timed_run(seconds: float, seed: int) -> dict:
+    sim = Simulation(SimConfig(sensors=True, seed=seed))
+    ph, fcu, suite = sim.physics, sim.fcu, sim.suite
+    clock = time.perf_counter_ns
+    acc = {"fcu": 0, "physics": 0, "sensors": 0}
+    n = {"fcu": 0, "physics": 0}
+    tick, step, sstep = fcu.tick, ph.step, suite.step
+
+    def timed_tick() -> None:
+        t = clock()
+        tick()
+        acc["fcu"] += clock() - t
+        n["fcu"] += 1
+
+    def timed_step() -> None:
+        t = clock()
+        step()
+        acc["physics"] += clock() - t
+        n["physics"] += 1
+
+    def timed_sensors(truth) -> None:
+        t = clock()
+        sstep(truth)
+        acc["sensors"] += clock() - t
+
+    fcu.tick, ph.step, suite.step = timed_tick, timed_step, timed_sensors
+    _mission(sim, seconds)
+    table = fcu.scheduler.table_text()
+    stats = {k: round(v.mean_us, 2) for k, v in fcu.scheduler.stats().items()}
+    sim.close()
+    return {
+        "us_per_fcu_tick": round(acc["fcu"] / 1e3 / max(1, n["fcu"]), 2),
+        "us_per_physics_step": round(acc["physics"] / 1e3 / max(1, n["physics"]), 2),
+        "us_sensors_per_physics_step": round(acc["sensors"] / 1e3 / max(1, n["physics"]), 2),
+        "task_mean_us": stats,
+        "table": table,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (≥ 60 for the record)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-doc", action="store_true")
+    args = ap.parse_args(argv)
+    rtf, sim_s = plain_run(args.seconds, args.seed)
+    detail = timed_run(args.seconds, args.seed)
+    table = detail.pop("table")
+    result = {"rtf": round(rtf, 2), "physics_hz": 1000, "fcu_hz": 400, "sim_s": round(sim_s, 1), **detail}
+    if not args.no_doc:
+        update_doc_section("rtf", "\n".join([
+            "## Real-time factor (full stack, one process)",
+            "",
+            f"`python bench/rtf.py --json` ({machine_note()}): **{result['rtf']}× real time** over "
+            f"{result['sim_s']} s of simulated flight (physics 1 kHz, FCU 400 Hz, IMU/GNSS/baro/mag/battery on).",
+            "",
+            f"- FCU tick: {result['us_per_fcu_tick']} µs; physics step (PyBullet + rotors + drag): "
+            f"{result['us_per_physics_step']} µs; sensors: {result['us_sensors_per_physics_step']} µs per "
+            "physics step (timed run, timers included).",
+            "",
+            "Per-task cost from the FCU's scheduler table (timed run):",
+            "",
+            table,
+        ]))
+    if args.json:
+        print(table)
+        print_json(result)
+    else:
+        print(table)
+        print(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""The ``quadarm`` command.
+
+    quadarm delivery [--out DIR] [--no-payload] [--seed N] [--speedup X] [--gui]
+        Fly the delivery path in SITL (headless by default) and write plots, the flight
+        log and a short report to DIR.
+    quadarm paramdoc [--check]
+        Regenerate (or check) docs/parameters.md.
+
+Exit codes: 0 success, 1 the flight failed its checks, 2 bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _delivery(args: argparse.Namespace) -> int:
+    from gcs_tools.report import plot_tracking, write_summary
+    from sitl.physics import PhysicsConfig
+    from sitl.runner import SimConfig, Simulation
+    from sitl.scenarios import DELIVERY_PATH_1, DeliveryConfig, fly_path
+
+    start = DELIVERY_PATH_1[0]
+    cfg = DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=not args.no_payload, seed=args.seed)
+    sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=cfg.payload,
+                                                     gui=args.gui),
+                               seed=args.seed, speedup=args.speedup))
+    try:
+        rec, sim = fly_path(cfg, sim)
+    except TimeoutError as err:
+        print(f"quadarm: the flight did not complete: {err}", file=sys.stderr)
+        return 1
+    finally:
+        sim.close()
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    rms, mx = rec.rms(), rec.max_abs()
+    result = {
+        "mission": "delivery path 1",
+        "payload": cfg.payload,
+        "estimator": sim.fcu.estimator.name,
+        "rms_m": {k: round(v, 5) for k, v in rms.items()},
+        "max_m": {k: round(v, 5) for k, v in mx.items()},
+        "events_s": [(round(t, 2), e) for t, e in rec.events],
+        "landed_and_disarmed": not sim.fcu.armed,
+        "statustext": [t for _, t in sim.fcu.statustext],
+    }
+    images = plot_tracking(rec, out, "Delivery path 1 (SITL)", stem="delivery")
+    log_path = out / "flight_log.csv"
+    tmp = log_path.with_name(".flight_log.tmp")
+    tmp.write_text(sim.fcu.log.to_text())
+    tmp.replace(log_path)
+    report = write_summary(out, "quadarm delivery mission", result, images)
+    print(json.dumps(result))
+    print(f"report: {report}")
+    return 0 if result["landed_and_disarmed"] else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="quadarm", description="quadarm flight stack tools")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("delivery", help="fly the delivery path in SITL and write a report")
+    d.add_argument("--out", type=Path, default=Path("out/delivery"), help="output folder (default out/delivery)")
+    d.add_argument("--no-payload", action="store_true", help="fly without the arm and package")
+    d.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")
+    d.add_argument("--speedup", type=float, default=None, help="pace at N× real time (default: as fast as possible)")
+    d.add_argument("--gui", action="store_true", help="open the PyBullet GUI")
+    p = sub.add_parser("paramdoc", help="regenerate or check docs/parameters.md")
+    p.add_argument("--check", action="store_true")
+    args = ap.parse_args(argv)
+    if args.cmd == "delivery":
+        if args.speedup is not None and args.speedup <= 0:
+            ap.error("--speedup must be positive")
+        return _delivery(args)
+    from gcs_tools.paramdoc import main as paramdoc_main
+
+    return paramdoc_main(["--check"] if args.check else [])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
