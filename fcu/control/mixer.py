@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fcu.messages import MixerSaturation
+from fcu.messages import NO_SATURATION, MixerSaturation
 from fcu.params import param
 
 N_MOTORS = 4
@@ -80,27 +80,37 @@ def throttle_to_thrust(u: float, expo: float) -> float:
 
 
 def mix(p: MotorParams, thrust_n: float, torque_frd_nm: tuple[float, float, float]) -> MixResult:
-    """Allocate a wrench demand to the four motors with roll/pitch priority and yaw yielding first."""
+    """Allocate a wrench demand to the four motors with roll/pitch priority and yaw yielding first.
+
+    Written out for the four motors of the quad X (it runs at 400 Hz): each motor's
+    share is f_i = T/4 + (−y_i τx + x_i τy)/(4a²)·a + s_i τz/(4c), with a the rotor
+    offset along each body axis and c the yaw coefficient.
+    """
     tx, ty, tz = torque_frd_nm
     if not (math.isfinite(thrust_n) and math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
         thrust_n, tx, ty, tz = 0.0, 0.0, 0.0, 0.0
-    a = p.arm_len * 0.70710678118654752
-    k_rp = 1.0 / (4.0 * a)
-    k_yaw = 1.0 / (4.0 * p.yaw_coef)
-    f_min = p.thst_max * throttle_to_thrust(p.spin_min, p.thst_expo)
-    f_max = p.thst_max * throttle_to_thrust(p.spin_max, p.thst_expo)
+    expo = p.thst_expo
+    k_rp = 0.25 / (p.arm_len * 0.70710678118654752)
+    k_yaw = 0.25 / p.yaw_coef
+    f_min = p.thst_max * throttle_to_thrust(p.spin_min, expo)
+    f_max = p.thst_max * throttle_to_thrust(p.spin_max, expo)
     span = f_max - f_min
-
-    rp = [(-ys * tx + xs * ty) * k_rp for xs, ys, _ in _LAYOUT]
-    yw = [zs * tz * k_yaw for _, _, zs in _LAYOUT]
-    rp_hi = max(rp)
-    rp_lo = min(rp)
+    # Roll/pitch share per motor (layout: 1 FR, 2 RL, 3 FL, 4 RR) and yaw share (CCW +).
+    r_roll = tx * k_rp
+    r_pitch = ty * k_rp
+    rp0 = -r_roll + r_pitch
+    rp1 = r_roll - r_pitch
+    rp2 = r_roll + r_pitch
+    rp3 = -r_roll - r_pitch
+    y = tz * k_yaw
+    rp_hi = max(rp0, rp1, rp2, rp3)
+    rp_lo = min(rp0, rp1, rp2, rp3)
     roll_sat = pitch_sat = yaw_sat = thr_pos = thr_neg = False
 
     # 1. Roll/pitch must fit the span; scale them down if not.
     if rp_hi - rp_lo > span:
         k = span / (rp_hi - rp_lo)
-        rp = [r * k for r in rp]
+        rp0, rp1, rp2, rp3 = rp0 * k, rp1 * k, rp2 * k, rp3 * k
         rp_hi *= k
         rp_lo *= k
         roll_sat = tx != 0.0
@@ -115,31 +125,40 @@ def mix(p: MotorParams, thrust_n: float, torque_frd_nm: tuple[float, float, floa
     elif base < lo_base:
         base = lo_base
         thr_neg = True
-    # 3. Yaw gets what headroom is left.
+    # 3. Yaw gets what headroom is left (motors 1, 2 take +y, motors 3, 4 take −y).
     k_y = 1.0
-    for r, y in zip(rp, yw, strict=True):
-        f = base + r + y
-        if f > f_max and y > 0.0:
-            k_y = min(k_y, (f_max - base - r) / y)
-        elif f < f_min and y < 0.0:
-            k_y = min(k_y, (f_min - base - r) / y)
-    if k_y < 1.0:
-        k_y = max(k_y, 0.0)
-        yaw_sat = tz != 0.0
-    thrusts = tuple(base + r + y * k_y for r, y in zip(rp, yw, strict=True))
+    if y != 0.0:
+        ay = abs(y)
+        hi_plus = f_max - base - max(rp0, rp1)  # room above for the +y motors
+        lo_minus = base + min(rp2, rp3) - f_min  # room below for the −y motors
+        hi_minus = f_max - base - max(rp2, rp3)
+        lo_plus = base + min(rp0, rp1) - f_min
+        room = min(hi_plus, lo_minus) if y > 0.0 else min(hi_minus, lo_plus)
+        if ay > room:
+            k_y = max(0.0, room / ay)
+            yaw_sat = True
+    y *= k_y
+    f0 = base + rp0 + y
+    f1 = base + rp1 + y
+    f2 = base + rp2 - y
+    f3 = base + rp3 - y
     inv_max = 1.0 / p.thst_max
-    throttles = tuple(thrust_to_throttle(f * inv_max, p.thst_expo) for f in thrusts)
-    sat = MixerSaturation(
-        roll_pos=roll_sat and tx > 0.0,
-        roll_neg=roll_sat and tx < 0.0,
-        pitch_pos=pitch_sat and ty > 0.0,
-        pitch_neg=pitch_sat and ty < 0.0,
-        yaw_pos=yaw_sat and tz > 0.0,
-        yaw_neg=yaw_sat and tz < 0.0,
-        thrust_pos=thr_pos,
-        thrust_neg=thr_neg,
-    )
-    return MixResult(thrusts, throttles, sat)
+    thr = (thrust_to_throttle(f0 * inv_max, expo), thrust_to_throttle(f1 * inv_max, expo),
+           thrust_to_throttle(f2 * inv_max, expo), thrust_to_throttle(f3 * inv_max, expo))
+    if roll_sat or pitch_sat or yaw_sat or thr_pos or thr_neg:
+        sat = MixerSaturation(
+            roll_pos=roll_sat and tx > 0.0,
+            roll_neg=roll_sat and tx < 0.0,
+            pitch_pos=pitch_sat and ty > 0.0,
+            pitch_neg=pitch_sat and ty < 0.0,
+            yaw_pos=yaw_sat and tz > 0.0,
+            yaw_neg=yaw_sat and tz < 0.0,
+            thrust_pos=thr_pos,
+            thrust_neg=thr_neg,
+        )
+    else:
+        sat = NO_SATURATION
+    return MixResult((f0, f1, f2, f3), thr, sat)
 
 
 def wrench_of(p: MotorParams, thrust_n: tuple[float, ...]) -> tuple[float, float, float, float]:
