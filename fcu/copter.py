@@ -24,6 +24,7 @@ from fcu.control.mixer import (
 )
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
+from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
 from fcu.estimation.truth import TruthEstimator
 from fcu.geometry import quat_to_euler
@@ -57,9 +58,10 @@ EKF_TYPE_TRUTH = 10
 class SystemParams:
     """Top-level parameters."""
 
-    ekf_type: int = param("AHRS_EKF_TYPE", EKF_TYPE_TRUTH, "", 3, 10,
-                          "State estimator flown on: 10 = simulator truth (SITL only).", integer=True,
-                          values=((EKF_TYPE_TRUTH, "SITL truth"),))
+    ekf_type: int = param("AHRS_EKF_TYPE", EKF_TYPE_ESKF, "", 3, 10,
+                          "State estimator flown on: 3 = the 15-state error-state EKF, 10 = simulator truth "
+                          "(SITL only, as ArduPilot's SITL).", integer=True,
+                          values=((EKF_TYPE_ESKF, "ESKF"), (EKF_TYPE_TRUTH, "SITL truth")))
     disarm_delay: float = param("DISARM_DELAY", 10, "s", 0, 127,
                                 "Disarm after this long armed on the ground without taking off (0 = never).")
     land_trigger_s: float = param("LAND_DET_TIME", 1.0, "s", 0.2, 5.0,
@@ -84,8 +86,10 @@ class Copter:
         self.mot = reg.add_group(MotorParams(), "Motors and mixer (MOT)")
         self.wpnav = reg.add_group(WpnavParams(), "Waypoint navigation (WPNAV)")
         self.land_params = reg.add_group(LandParams(), "Landing (LAND)")
+        self.ekf_params = reg.add_group(EkfParams(), "State estimator (EK3)")
         self.param_problems = reg.load(hal) if load_params else []
         self._params_dirty = False
+        self._estimator_change_pending = False
         reg.subscribe(self._on_param_set)
 
         self.controller: FlightController = PidCascade(self.psc, self.atc, self.rat)
@@ -147,12 +151,18 @@ class Copter:
     def _make_estimator(self) -> Estimator:
         if self.sys.ekf_type == EKF_TYPE_TRUTH:
             return TruthEstimator()
-        raise CommandError(f"AHRS_EKF_TYPE {self.sys.ekf_type} is not available in this build")
+        return Eskf(self.ekf_params)
 
     def _on_param_set(self, name: str, value: float) -> None:
         self._params_dirty = True
-        if name == "AHRS_EKF_TYPE" and self.estimator.name != ("truth" if value == EKF_TYPE_TRUTH else "eskf"):
-            self.estimator = self._make_estimator()
+        if name == "AHRS_EKF_TYPE":
+            wanted = "truth" if value == EKF_TYPE_TRUTH else "eskf"
+            if self.estimator.name != wanted:
+                if self.armed:  # never swap the state source under a flying vehicle
+                    self.send_statustext("AHRS_EKF_TYPE takes effect when disarmed")
+                    self._estimator_change_pending = True
+                else:
+                    self.estimator = self._make_estimator()
 
     def _on_task_error(self, task: str, err: Exception) -> None:
         self.send_statustext(f"internal error in {task}: {type(err).__name__}")
@@ -352,6 +362,9 @@ class Copter:
         self._spool_ramp = 0.0
         self._takeoff_pending = None
         self.send_statustext(f"Disarmed: {reason}")
+        if self._estimator_change_pending:
+            self._estimator_change_pending = False
+            self.estimator = self._make_estimator()
         self._log_mode()
 
     def set_mode(self, number: int) -> None:

@@ -149,7 +149,6 @@ CONST_POS_INTERVAL_US = 200_000  # rate of the synthetic position fusion (5 Hz),
 
 # Compass
 MAG_MIN_HORIZ_GAUSS = 0.05  # weaker horizontal field gives no usable heading, gauss
-YAW_MIN_COS2_PITCH = 1e-3  # cos²(pitch) below this (|pitch| > ~88°): 321 yaw undefined, skip
 
 # Output predictor
 OUTPUT_ATT_GAIN = 0.5  # attitude tracking gain × 1/delay (EKF3 calcOutputStates), dimensionless
@@ -373,18 +372,23 @@ def _noise_sigma(reported: float, floor: float) -> float:
     return floor
 
 
-def _yaw_jacobian_body(q: Quat) -> np.ndarray | None:
-    """∂(321 yaw)/∂δθ (1x3) for the body-frame attitude error; None near pitch ±90°.
+def _heading_jacobian_body(q: Quat, m_ned: Vec3) -> np.ndarray:
+    """∂y/∂δθ (3,) of the compass heading innovation y = dec - atan2(m_E, m_N), m = R(q)·m_body.
 
-    With R' = (I + [δφ]×) R, ψ = atan2(R10, R00) gives ∂ψ/∂δφ = (-R00·R20, -R10·R20, R00²+R10²)/(R00²+R10²)
-    (world-frame error δφ); δφ = R δθ, so H_body = H_world · R.
+    The heading is computed with the *estimated* attitude, so it depends on the tilt error
+    as well as the yaw error. With R_true = Exp(δφ) R (world-frame error δφ = R δθ) the
+    rotated field is m - δφ × m, which gives y ≈ δφ_z - (m_D / H²)(m_N δφ_x + m_E δφ_y),
+    H² = m_N² + m_E². The pure 321-yaw Jacobian (PX4 fuseYaw321, ArduPilot fuseEulerYaw)
+    omits the tilt terms — tan(inclination), ~1.7 at 60° dip — which makes the filter
+    over-confident in yaw whenever tilt is uncertain; keeping them makes the model exact.
     """
+    mn, me, md = m_ned
+    h2 = mn * mn + me * me
     r = quat_to_dcm(q)
-    d = r[0][0] * r[0][0] + r[1][0] * r[1][0]
-    if d < YAW_MIN_COS2_PITCH:
-        return None
-    hw = np.array((-r[0][0] * r[2][0] / d, -r[1][0] * r[2][0] / d, 1.0))
-    return hw @ np.array(r)
+    hx, hy = -md * mn / h2, -md * me / h2
+    return np.array((hx * r[0][0] + hy * r[1][0] + r[2][0],
+                     hx * r[0][1] + hy * r[1][1] + r[2][1],
+                     hx * r[0][2] + hy * r[1][2] + r[2][2]))
 
 
 def _mag_yaw(roll: float, pitch: float, field_frd: Vec3, declination: float) -> tuple[float, float]:
@@ -1090,7 +1094,8 @@ class Eskf:
         self._hgt_rej_start = None
 
     def _fuse_mag(self, s: MagSample) -> None:
-        """Compass heading as a 321-yaw measurement with a 3σ (EK3_MAG_I_GATE) gate."""
+        """Compass heading (tilt-compensated with the estimated attitude, minus declination) as a yaw
+        measurement with a 3σ (EK3_MAG_I_GATE) gate; H from :func:`_heading_jacobian_body`."""
         prm, q = self.params, self._q
         m_w = quat_rotate(q, s.field_frd_gauss)  # body field in NED with the current attitude (tilt-compensated)
         h = math.hypot(m_w[0], m_w[1])
@@ -1100,10 +1105,7 @@ class Eskf:
         if not self._yaw_aligned:
             self._reset_yaw(s)
             return
-        Hb = _yaw_jacobian_body(q)
-        if Hb is None:
-            self.counters.mag_unusable += 1
-            return
+        Hb = _heading_jacobian_body(q, m_w)
         # Innovation = measured yaw - estimated yaw = declination - heading of the rotated field.
         y = wrap_pi(prm.mag_declination - math.atan2(m_w[1], m_w[0]))
         var = (prm.mag_noise / h) ** 2

@@ -1,0 +1,206 @@
+"""Estimator benchmark: the delivery path flown on the ESKF, estimate against truth.
+
+    python bench/estimator.py --gnss rtk --json
+    python bench/estimator.py --gnss standard --json
+
+Flies the delivery path with the 15-state ESKF in the loop (AHRS_EKF_TYPE 3) and
+reports estimation error (position, velocity, roll/pitch, yaw) over the flight after
+arming, closed-loop tracking of the path (truth against reference), the simulated
+time from boot to arm-ready, and the cost of an IMU prediction and of a GNSS update,
+measured by replaying the flight's recorded sensor inputs into a fresh filter. Prints
+a JSON object as the last line, writes plots of estimate against truth, and updates
+docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section  # noqa: E402
+from fcu.estimation.eskf import Eskf  # noqa: E402
+from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec  # noqa: E402
+from gcs_tools.report import plot_tracking  # noqa: E402
+from sitl.scenarios import DeliveryConfig, fly_path  # noqa: E402
+
+GNSS_HEIGHT_SOURCE = 3  # EK3_SRC1_POSZ: GPS
+
+
+def configure_for(gnss: str):
+    """Parameters a user sets for the receiver: declination, and GNSS height with RTK."""
+
+    def conf(c) -> None:
+        c.params.set("AHRS_EKF_TYPE", 3)
+        c.params.set("COMPASS_DEC", math.radians(3.0))  # SIM_MAG_DECL default (ArduPilot: COMPASS_AUTODEC)
+        if gnss == "rtk":
+            c.params.set("EK3_SRC1_POSZ", GNSS_HEIGHT_SOURCE)
+
+    return conf
+
+
+def run(gnss: str, seed: int) -> tuple[dict, dict]:
+    series: dict[str, list] = {"t": [], "p_err": [], "v_err": [], "tilt_err": [], "yaw_err": [], "est": [], "pos": []}
+    inputs_log: list = []
+    armed_at = [None]
+
+    def conf(c) -> None:
+        configure_for(gnss)(c)
+        est_update = c.estimator.update
+
+        def logged(inputs):
+            inputs_log.append(inputs)
+            return est_update(inputs)
+
+        c.estimator.update = logged
+
+    t0 = time.perf_counter()
+    cfg = DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=True, sensors=True, seed=seed, gnss_profile=gnss,
+                         configure=conf)
+    from sitl.physics import PhysicsConfig
+    from sitl.runner import SimConfig, Simulation
+
+    start = DELIVERY_PATH_1[0]
+    sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=True),
+                               sensors=True, seed=seed, gnss_profile=gnss))
+    c = sim.fcu
+
+    def observe(s) -> None:
+        if not c.armed:
+            return
+        if armed_at[0] is None:
+            armed_at[0] = s.t_us
+        tr, e = s.physics.truth(), c.est
+        series["t"].append(s.t_us * 1e-6)
+        series["p_err"].append(tuple(a - b for a, b in zip(e.pos_ned_m, tr.pos_ned_m, strict=True)))
+        series["v_err"].append(tuple(a - b for a, b in zip(e.vel_ned_m_s, tr.vel_ned_m_s, strict=True)))
+        dq = quat_mul(quat_conj(tr.att_q), e.att_q)
+        rv = quat_to_rotvec(dq)
+        series["tilt_err"].append(math.degrees(math.hypot(rv[0], rv[1])))
+        ey = quat_to_euler(e.att_q)[2] - quat_to_euler(tr.att_q)[2]
+        series["yaw_err"].append(math.degrees((ey + math.pi) % (2 * math.pi) - math.pi))
+        series["est"].append(e.pos_ned_m)
+        series["pos"].append(tr.pos_ned_m)
+
+    sim.observers.append(observe)
+    rec, sim = fly_path(cfg, sim)
+    wall = time.perf_counter() - t0
+
+    def rms(rows) -> float:
+        return math.sqrt(sum(sum(x * x for x in r) for r in rows) / max(1, len(rows)))
+
+    track = rec.rms()
+    cost = replay_cost(inputs_log, c.ekf_params)
+    result = {
+        "gnss": gnss,
+        "pos_rms_m": round(rms(series["p_err"]), 4),
+        "vel_rms_m_s": round(rms(series["v_err"]), 4),
+        "att_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in series["tilt_err"])), 4),
+        "yaw_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in series["yaw_err"])), 4),
+        "track_rms_m": {k: round(v, 4) for k, v in track.items()},
+        "arm_ready_s": round(armed_at[0] * 1e-6, 3),
+        **cost,
+        "seed": seed,
+        "wall_s": round(wall, 2),
+    }
+    sim.close()
+    return result, {"series": series, "rec": rec}
+
+
+def replay_cost(inputs_log: list, params) -> dict:
+    """Per-call cost of predict-only ticks and of ticks that fused a GNSS sample (µs, medians)."""
+    est = Eskf(params)
+    predict, gnss = [], []
+    clock = time.perf_counter_ns
+    for inputs in inputs_log:
+        fused = est.counters.gnss_pos_fused + est.counters.gnss_vel_fused
+        others = est.counters.hgt_fused + est.counters.mag_fused
+        t = clock()
+        est.update(inputs)
+        dt = (clock() - t) * 1e-3
+        if est.counters.gnss_pos_fused + est.counters.gnss_vel_fused > fused:
+            gnss.append(dt)
+        elif est.counters.hgt_fused + est.counters.mag_fused == others and inputs.imu is not None:
+            predict.append(dt)
+    p = statistics.median(predict) if predict else float("nan")
+    g = statistics.median(gnss) - p if gnss else float("nan")
+    return {"us_per_predict": round(p, 2), "us_per_gnss_update": round(g, 2)}
+
+
+def plot(data: dict, out: Path, gnss: str) -> list[Path]:
+    s = data["series"]
+    t0 = s["t"][0]
+    t = [x - t0 for x in s["t"]]
+    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    for k, name in enumerate("NED"):
+        axes[0].plot(t, [e[k] * 100 for e in s["p_err"]], lw=0.7, label=name)
+    axes[0].set_ylabel("pos error (cm)")
+    axes[0].legend(ncol=3)
+    for k, name in enumerate("NED"):
+        axes[1].plot(t, [e[k] * 100 for e in s["v_err"]], lw=0.7, label=name)
+    axes[1].set_ylabel("vel error (cm/s)")
+    axes[2].plot(t, s["tilt_err"], lw=0.7)
+    axes[2].set_ylabel("tilt error (deg)")
+    axes[3].plot(t, s["yaw_err"], lw=0.7)
+    axes[3].set_ylabel("yaw error (deg)")
+    axes[3].set_xlabel("time from arming (s)")
+    axes[0].set_title(f"ESKF estimate minus truth, GNSS {gnss}")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"estimator_{gnss}.png"
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return [path, *plot_tracking(data["rec"], out, f"Delivery path on the ESKF ({gnss})", stem=f"eskf_{gnss}")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--gnss", default="rtk", choices=("rtk", "standard"))
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "estimator")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-doc", action="store_true")
+    args = ap.parse_args(argv)
+    result, data = run(args.gnss, args.seed)
+    images = plot(data, args.out, args.gnss)
+    if not args.no_doc:
+        r = result
+        update_doc_section(f"estimator:{args.gnss}", "\n".join([
+            f"## Estimator: ESKF in the loop, GNSS {args.gnss}",
+            "",
+            f"`python bench/estimator.py --gnss {args.gnss} --json` (seed {args.seed}; {machine_note()})",
+            "",
+            "| figure | value |",
+            "|---|---|",
+            f"| position error RMS (3-D) | {r['pos_rms_m']:.4f} m |",
+            f"| velocity error RMS (3-D) | {r['vel_rms_m_s']:.4f} m/s |",
+            f"| roll/pitch error RMS | {r['att_rms_deg']:.3f}° |",
+            f"| yaw error RMS | {r['yaw_rms_deg']:.3f}° |",
+            f"| tracking RMS x / y / z (truth vs reference) | {r['track_rms_m']['x']:.4f} / "
+            f"{r['track_rms_m']['y']:.4f} / {r['track_rms_m']['z']:.4f} m |",
+            f"| boot to arm-ready (simulated) | {r['arm_ready_s']:.2f} s |",
+            f"| IMU predict | {r['us_per_predict']:.1f} µs |",
+            f"| GNSS update (beyond a predict) | {r['us_per_gnss_update']:.1f} µs |",
+            "",
+            f"Errors over the whole flight after arming. Plots: `out/estimator/{images[0].name}`.",
+        ]))
+    if args.json:
+        print_json(result)
+    else:
+        print(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
