@@ -34,28 +34,12 @@ from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec  # n
 from gcs_tools.report import plot_tracking  # noqa: E402
 from sitl.scenarios import DeliveryConfig, fly_path  # noqa: E402
 
-GNSS_HEIGHT_SOURCE = 3  # EK3_SRC1_POSZ: GPS
-
-
-def configure_for(gnss: str):
-    """Parameters a user sets for the receiver: declination, and GNSS height with RTK."""
-
-    def conf(c) -> None:
-        c.params.set("AHRS_EKF_TYPE", 3)
-        c.params.set("COMPASS_DEC", math.radians(3.0))  # SIM_MAG_DECL default (ArduPilot: COMPASS_AUTODEC)
-        if gnss == "rtk":
-            c.params.set("EK3_SRC1_POSZ", GNSS_HEIGHT_SOURCE)
-
-    return conf
-
-
 def run(gnss: str, seed: int) -> tuple[dict, dict]:
     series: dict[str, list] = {"t": [], "p_err": [], "v_err": [], "tilt_err": [], "yaw_err": [], "est": [], "pos": []}
     inputs_log: list = []
     armed_at = [None]
 
     def conf(c) -> None:
-        configure_for(gnss)(c)
         est_update = c.estimator.update
 
         def logged(inputs):
@@ -66,7 +50,7 @@ def run(gnss: str, seed: int) -> tuple[dict, dict]:
 
     t0 = time.perf_counter()
     cfg = DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=True, sensors=True, seed=seed, gnss_profile=gnss,
-                         configure=conf)
+                         estimator="eskf", configure=conf)
     from sitl.physics import PhysicsConfig
     from sitl.runner import SimConfig, Simulation
 

@@ -24,11 +24,12 @@ PAPER_RMS_M = {True: {"x": 0.037, "y": 0.037, "z": 0.012}, False: {"x": 0.038, "
 CONTROLLERS = ("pid",)
 
 
-def run(controller: str, payload: bool, seed: int, sensors: bool) -> dict:
+def run(controller: str, payload: bool, seed: int, sensors: bool, estimator: str = "truth") -> tuple[dict, object]:
     if controller not in CONTROLLERS:
         raise SystemExit(f"unknown controller {controller!r}; available: {', '.join(CONTROLLERS)}")
     t0 = time.perf_counter()
-    rec, sim = fly_path(DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=payload, sensors=sensors, seed=seed))
+    rec, sim = fly_path(DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=payload, sensors=sensors, seed=seed,
+                                          estimator=estimator))
     wall = time.perf_counter() - t0
     rms, mx = rec.rms(), rec.max_abs()
     result = {
@@ -52,13 +53,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", default="pid", choices=CONTROLLERS)
     ap.add_argument("--payload", action="store_true", help="carry the arm and package (2.432 kg)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--estimator", default="truth", choices=("truth", "eskf"),
+                    help="state the controller flies on (default truth, as the tracking targets are set)")
     ap.add_argument("--no-sensors", action="store_true", help="skip the sensor models (truth needs none)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "tracking")
     ap.add_argument("--json", action="store_true", help="print the JSON result as the last line")
     ap.add_argument("--no-doc", action="store_true", help="do not update docs/benchmarks.md")
     args = ap.parse_args(argv)
-    result, rec = run(args.controller, args.payload, args.seed, not args.no_sensors)
-    tag = f"{args.controller}_{'payload' if args.payload else 'nopayload'}"
+    result, rec = run(args.controller, args.payload, args.seed, not args.no_sensors, args.estimator)
+    tag = f"{args.controller}_{'payload' if args.payload else 'nopayload'}_{args.estimator}"
     title = f"Delivery path 1, {args.controller.upper()}, {'with' if args.payload else 'without'} payload"
     images = plot_tracking(rec, args.out, title, stem=tag)
     write_summary(args.out, title, result, images)
@@ -67,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         update_doc_section(f"tracking:{tag}", "\n".join([
             f"## Tracking: {title}",
             "",
-            f"`python bench/tracking.py --controller {args.controller}{' --payload' if args.payload else ''} --json`"
+            f"`python bench/tracking.py --controller {args.controller}{' --payload' if args.payload else ''}"
+            f"{' --estimator eskf' if args.estimator == 'eskf' else ''} --json`"
             f" (estimator: {result['estimator']}, seed {args.seed}; {machine_note()})",
             "",
             "| axis | RMS (m) | max (m) | paper PID RMS (m) | better by |",

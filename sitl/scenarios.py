@@ -57,6 +57,9 @@ def ned_to_path(p: Vec3, rest_height_m: float) -> Vec3:
     return (p[1], p[0], -p[2] - rest_height_m)
 
 
+ESTIMATORS = {"eskf": 3, "truth": 10}
+
+
 @dataclass(frozen=True, slots=True)
 class DeliveryConfig:
     """Settings of a delivery-path flight."""
@@ -69,6 +72,7 @@ class DeliveryConfig:
     hold_start_s: float = 3.0
     hold_end_s: float = 3.0
     gnss_profile: str = "rtk"
+    estimator: str = "eskf"  # "eskf" (AHRS_EKF_TYPE 3) or "truth" (10)
     configure: Callable[[Copter], None] | None = None
 
 
@@ -91,6 +95,17 @@ def fly_path(cfg: DeliveryConfig, sim: Simulation | None = None) -> tuple[Flight
         rec.scored.append(scoring[0])
 
     sim.observers.append(observe)
+    if cfg.estimator not in ESTIMATORS:
+        raise ValueError(f"estimator {cfg.estimator!r} is not one of {', '.join(ESTIMATORS)}")
+    if not cfg.sensors and cfg.estimator != "truth":
+        raise ValueError("a flight without sensor models can only fly on the truth estimator")
+    c.params.set("AHRS_EKF_TYPE", ESTIMATORS[cfg.estimator])
+    if cfg.estimator == "eskf" and cfg.sensors:
+        # What a user sets for the receiver: the declination (ArduPilot: COMPASS_AUTODEC from
+        # the world magnetic model), and GNSS height when the receiver is RTK-grade.
+        c.params.set("COMPASS_DEC", math.radians(sim.suite.config.mag.declination))
+        if cfg.gnss_profile == "rtk":
+            c.params.set("EK3_SRC1_POSZ", 3)
     if cfg.configure is not None:
         cfg.configure(c)
     if not cfg.payload:
