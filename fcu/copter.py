@@ -49,6 +49,9 @@ from fcu.scheduler import Scheduler, Task
 from fcu.trajectory import Limits, Trajectory, Waypoint, WpnavParams
 
 MAIN_RATE_HZ = 400
+# The position loop runs at 100 Hz, as PX4's does (it follows EKF2's 100 Hz filter); the
+# attitude and rate loops at the main rate.
+POS_RATE_HZ = 100
 _MAIN_PERIOD_S = 1.0 / MAIN_RATE_HZ
 EKF_TYPE_ESKF = 3
 EKF_TYPE_TRUTH = 10
@@ -128,14 +131,15 @@ class Copter:
         self.battery: BatterySample | None = None
         self.nonfinite_inputs = 0
         self._tick_us: int | None = None
+        self._pos_us: int | None = None
         self.dt = _MAIN_PERIOD_S
 
         self.TASKS = [
             # name, function, rate Hz, budget µs — the main loop, in data-flow order
             Task("read_sensors", self._task_read_sensors, 400, 30),
             Task("estimate", self._task_estimate, 400, 60),
-            Task("flight_mode", self._task_flight_mode, 400, 20),
-            Task("position_ctrl", self._task_position, 400, 40),
+            Task("flight_mode", self._task_flight_mode, POS_RATE_HZ, 20, phase=0),
+            Task("position_ctrl", self._task_position, POS_RATE_HZ, 40, phase=0),
             Task("attitude_ctrl", self._task_attitude, 400, 30),
             Task("rate_ctrl", self._task_rate, 400, 30),
             Task("motors_output", self._task_motors, 400, 30),
@@ -228,8 +232,12 @@ class Copter:
         return self.armed and self.spool_state in (SPOOLING_UP, THROTTLE_UNLIMITED) and self.est.valid
 
     def _task_position(self) -> None:
+        now = self.hal.now_us()
+        last, self._pos_us = self._pos_us, now
+        period = 1.0 / POS_RATE_HZ
+        dt = period if last is None else min(max((now - last) * 1e-6, 0.5 * period), 2.0 * period)
         if self._control_active():
-            self.att_sp = self.controller.position(self.ref, self.est, self.dt)
+            self.att_sp = self.controller.position(self.ref, self.est, dt)
 
     def _task_attitude(self) -> None:
         if self._control_active():

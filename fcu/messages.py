@@ -109,12 +109,17 @@ class TrajectorySetpoint(NamedTuple):
 
 
 class AttitudeSetpoint(NamedTuple):
-    """Attitude demand: q_d body-to-NED, collective thrust (N, along -z body), body-rate feed-forward."""
+    """Attitude demand: q_d body-to-NED, collective thrust (N, along -z body), body-rate feed-forward.
+
+    thrust_ned_n is the demanded thrust vector (N, NED); the attitude loop, which runs
+    faster than the position loop, re-projects it on the current thrust axis each tick.
+    """
 
     t_us: int
     q_d: Quat
     thrust_n: float
     rate_ff_frd_rad_s: Vec3
+    thrust_ned_n: Vec3 = (0.0, 0.0, 0.0)
 
 
 class RateSetpoint(NamedTuple):

@@ -20,12 +20,18 @@ class SchedulerError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Task:
-    """One row of the scheduler table: name, callable, rate (Hz), time budget (µs)."""
+    """One row of the scheduler table: name, callable, rate (Hz), time budget (µs).
+
+    ``phase`` pins a slow task to a tick of its period (0 = the ticks where every task
+    runs), so that slow tasks that feed each other run on the same tick in table order;
+    ``None`` lets the scheduler spread it.
+    """
 
     name: str
     fn: Callable[[], None]
     rate_hz: int
     budget_us: int
+    phase: int | None = None
 
 
 @dataclass(slots=True)
@@ -93,7 +99,12 @@ class Scheduler:
             div = main_rate_hz // task.rate_hz
             # Put slow tasks on the least loaded phase of their period.
             load = phase_load.setdefault(div, [0] * div)
-            phase = min(range(div), key=lambda k: load[k]) if div > 1 else 0
+            if task.phase is not None:
+                if not 0 <= task.phase < div:
+                    raise SchedulerError(f"task {task.name!r}: phase {task.phase} outside 0..{div - 1}")
+                phase = task.phase
+            else:
+                phase = min(range(div), key=lambda k: load[k]) if div > 1 else 0
             load[phase] += 1
             self._slots.append(_Slot(task, div, phase, task.budget_us * 1000))
         self.tick_count = 0

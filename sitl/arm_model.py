@@ -18,17 +18,17 @@ at ``mount_xyz`` in the parent link and rotates the FLU parent by π about x so 
 arm base frame A is FRD-aligned (x forward, y right, z down). Then, as the paper's DH
 chain ``Dz(θ1) Dx(π/2) Dz(θ2) Dx(0,l1) Dz(θ3) Dx(0,l2) Dz(θ4) Dx(π/2,l3)``:
 
-=====================  ==========  ================  =========================================
-joint                  type        parent → child    meaning
-=====================  ==========  ================  =========================================
-``arm_j1``             revolute    parent → base     base yaw θ1 about z_A (down)
-``arm_j2``             revolute    base → link1      shoulder θ2 (origin rpy π/2 about x)
-``arm_j3``             revolute    link1 → link2     elbow θ3 (origin l1 along x)
-``arm_j4``             revolute    link2 → link3     wrist θ4 (origin l2 along x)
-``arm_tip``            fixed       link3 → gripper   Dx(π/2, l3): the paper's frame K (φ = 0)
-``arm_jaw_left_joint`` prismatic   gripper → jaw     half-gap, m, along +y of the gripper
-``arm_jaw_right_joint`` prismatic  gripper → jaw     half-gap, m, along −y of the gripper
-=====================  ==========  ================  =========================================
+=======================  =========  ===============  ========================================
+joint                    type       parent → child   meaning
+=======================  =========  ===============  ========================================
+``arm_j1``               revolute   parent → base    base yaw θ1 about z_A (down)
+``arm_j2``               revolute   base → link1     shoulder θ2 (origin rpy π/2 about x)
+``arm_j3``               revolute   link1 → link2    elbow θ3 (origin l1 along x)
+``arm_j4``               revolute   link2 → link3    wrist θ4 (origin l2 along x)
+``arm_tip``              fixed      link3 → gripper  Dx(π/2, l3): the paper's frame K (φ = 0)
+``arm_jaw_left_joint``   prismatic  gripper → jaw    half-gap, m, along +y of the gripper
+``arm_jaw_right_joint``  prismatic  gripper → jaw    half-gap, m, along −y of the gripper
+=======================  =========  ===============  ========================================
 
 Links: ``arm_base``, ``arm_link1``, ``arm_link2``, ``arm_link3``, ``arm_gripper``,
 ``arm_jaw_left``, ``arm_jaw_right`` and, when ``payload_kg > 0``, ``arm_package``

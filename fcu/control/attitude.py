@@ -113,4 +113,13 @@ def attitude_step(p: AttitudeParams, sp: AttitudeSetpoint, est: VehicleState, dt
     rx = max(-lim, min(lim, rx))
     ry = max(-lim, min(lim, ry))
     rz = max(-lim, min(lim, rz))
-    return RateSetpoint(sp.t_us, (rx, ry, rz), sp.thrust_n)
+    # Collective thrust: the demanded thrust vector projected on the current thrust axis
+    # (re-done here at the attitude rate; the position loop runs slower).
+    fx, fy, fz = sp.thrust_ned_n
+    if fx or fy or fz:
+        w, x, y, z = q
+        thrust = -(fx * 2 * (x * z + w * y) + fy * 2 * (y * z - w * x) + fz * (1 - 2 * (x * x + y * y)))
+        thrust = thrust if thrust > 0.0 else 0.0
+    else:
+        thrust = sp.thrust_n
+    return RateSetpoint(sp.t_us, (rx, ry, rz), thrust)

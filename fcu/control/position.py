@@ -158,8 +158,8 @@ def thrust_vector_to_attitude(
     w, x, y, z = est.att_q
     zb_now = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
     j = ref.jerk_ned_m_s3
-    lx, ly, lz = fx + lead_s * j[0], fy + lead_s * j[1], fz + lead_s * j[2]
-    thrust = mass_kg * max(0.0, -(lx * zb_now[0] + ly * zb_now[1] + lz * zb_now[2]))
+    lx, ly, lz = mass_kg * (fx + lead_s * j[0]), mass_kg * (fy + lead_s * j[1]), mass_kg * (fz + lead_s * j[2])
+    thrust = max(0.0, -(lx * zb_now[0] + ly * zb_now[1] + lz * zb_now[2]))
 
     rate_ff = (dot3(j, yb) / c, -dot3(j, xb) / c, ref.yaw_rate_rad_s * zb[2])
-    return AttitudeSetpoint(est.t_us, q_d, thrust, rate_ff)
+    return AttitudeSetpoint(est.t_us, q_d, thrust, rate_ff, (lx, ly, lz))

@@ -87,3 +87,16 @@ def test_faulty_task_is_counted_and_the_loop_goes_on():
     for _ in range(3):
         sch.tick()
     assert sch.stats()["boom"].errors == 3 and len(ran) == 3 and seen == ["boom"] * 3
+
+
+def test_pinned_phase_keeps_chained_slow_tasks_on_one_tick():
+    order: list[tuple[int, str]] = []
+    sch = Scheduler(400, [], FakeCpu())
+    sch = Scheduler(400, [Task("filler", lambda: None, 100, 10),
+                          Task("a", lambda: order.append((sch.tick_count, "a")), 100, 10, phase=0),
+                          Task("b", lambda: order.append((sch.tick_count, "b")), 100, 10, phase=0)], FakeCpu())
+    for _ in range(8):
+        sch.tick()
+    assert order == [(0, "a"), (0, "b"), (4, "a"), (4, "b")]
+    with pytest.raises(SchedulerError, match="phase"):
+        Scheduler(400, [Task("x", lambda: None, 100, 10, phase=4)], FakeCpu())
