@@ -114,6 +114,7 @@ class Copter:
         self._armed_us = 0
         self._landed_since_us: int | None = None
         self._takeoff_pending: float | None = None
+        self.land_maybe = False
 
         z3 = (0.0, 0.0, 0.0)
         self.est = VehicleState(0, z3, z3, z3, (1.0, 0.0, 0.0, 0.0), z3, valid=False)
@@ -261,7 +262,9 @@ class Copter:
             sat = NO_SATURATION
             self.controller.reset()
         else:
-            res = mix(mot, self.act_sp.thrust_n, self.act_sp.torque_frd_nm)
+            res = mix(mot, self.act_sp.thrust_n, self.act_sp.torque_frd_nm, not self.land_maybe)
+            if self.land_maybe:  # touching down: no integrator may wind up against the ground
+                self.controller.relax_attitude()
             sat = res.saturation
             if state == THROTTLE_UNLIMITED:
                 throttles = res.throttle
@@ -293,6 +296,9 @@ class Copter:
         low_thrust = self.saturation.thrust_neg or self.act_sp.thrust_n < 0.25 * weight
         still = all(abs(v) < 0.3 for v in self.est.vel_ned_m_s)
         descending_mode = self.mode is self.land_mode
+        # "Maybe landed" (ArduCopter's land_complete_maybe): low thrust while descending in
+        # LAND; the mixer then keeps thrust over attitude and the loops stop integrating.
+        self.land_maybe = low_thrust and descending_mode
         if low_thrust and still and descending_mode:
             if self._landed_since_us is None:
                 self._landed_since_us = now
@@ -365,6 +371,7 @@ class Copter:
             raise CommandError("Disarm refused: vehicle is flying (use force)")
         self.armed = False
         self.flying = False
+        self.land_maybe = False
         self.spool_desired = SHUT_DOWN
         self.spool_state = SHUT_DOWN
         self._spool_ramp = 0.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from fcu.control.attitude import AttitudeParams, attitude_step
+from fcu.control.pid import PID_RESET
 from fcu.control.position import POS_RESET, PosControlParams, position_step
 from fcu.control.rate import RATE_RESET, RateParams, rate_step
 from fcu.messages import (
@@ -50,6 +51,11 @@ class FlightController(Protocol):
         """Forget all loop state (on arming, mode change to a fresh start)."""
         ...
 
+    def relax_attitude(self) -> None:
+        """Clear the integrators that act through attitude (rate loop, horizontal velocity) and keep
+        the vertical one: used while touching down, so that nothing winds up against the ground."""
+        ...
+
 
 class PidCascade:
     """Position P → velocity PID (+ velocity/acceleration feed-forward) → attitude √P (+ jerk rate FF) → rate PID."""
@@ -83,3 +89,7 @@ class PidCascade:
         self._pos_state = POS_RESET
         self._rate_state = RATE_RESET
         self._sat = NO_SATURATION
+
+    def relax_attitude(self) -> None:
+        self._pos_state = self._pos_state._replace(vn=PID_RESET, ve=PID_RESET)
+        self._rate_state = RATE_RESET

@@ -79,8 +79,13 @@ def throttle_to_thrust(u: float, expo: float) -> float:
     return (1.0 - expo) * u + expo * u * u
 
 
-def mix(p: MotorParams, thrust_n: float, torque_frd_nm: tuple[float, float, float]) -> MixResult:
+def mix(p: MotorParams, thrust_n: float, torque_frd_nm: tuple[float, float, float],
+        attitude_priority: bool = True) -> MixResult:
     """Allocate a wrench demand to the four motors with roll/pitch priority and yaw yielding first.
+
+    With ``attitude_priority`` False (touching down, ArduCopter's low throttle mix) the
+    collective thrust is kept and roll/pitch are scaled to fit around it instead, so a
+    torque demand from a vehicle resting on its gear cannot lift it off again.
 
     Written out for the four motors of the quad X (it runs at 400 Hz): each motor's
     share is f_i = T/4 + (−y_i τx + x_i τy)/(4a²)·a + s_i τz/(4c), with a the rotor
@@ -107,6 +112,17 @@ def mix(p: MotorParams, thrust_n: float, torque_frd_nm: tuple[float, float, floa
     rp_lo = min(rp0, rp1, rp2, rp3)
     roll_sat = pitch_sat = yaw_sat = thr_pos = thr_neg = False
 
+    if not attitude_priority:
+        base = min(max(thrust_n * 0.25, f_min), f_max)
+        room = min(f_max - base, base - f_min)
+        worst = max(rp_hi, -rp_lo)
+        if worst > room:
+            k = room / worst if worst > 0.0 else 0.0
+            rp0, rp1, rp2, rp3 = rp0 * k, rp1 * k, rp2 * k, rp3 * k
+            rp_hi *= k
+            rp_lo *= k
+            roll_sat = tx != 0.0
+            pitch_sat = ty != 0.0
     # 1. Roll/pitch must fit the span; scale them down if not.
     if rp_hi - rp_lo > span:
         k = span / (rp_hi - rp_lo)

@@ -372,20 +372,23 @@ def _noise_sigma(reported: float, floor: float) -> float:
     return floor
 
 
-def _heading_jacobian_body(q: Quat, m_ned: Vec3) -> np.ndarray:
+def _heading_jacobian_body(q: Quat, m_ned: Vec3, declination: float) -> np.ndarray:
     """∂y/∂δθ (3,) of the compass heading innovation y = dec - atan2(m_E, m_N), m = R(q)·m_body.
 
     The heading is computed with the *estimated* attitude, so it depends on the tilt error
     as well as the yaw error. With R_true = Exp(δφ) R (world-frame error δφ = R δθ) the
-    rotated field is m - δφ × m, which gives y ≈ δφ_z - (m_D / H²)(m_N δφ_x + m_E δφ_y),
-    H² = m_N² + m_E². The pure 321-yaw Jacobian (PX4 fuseYaw321, ArduPilot fuseEulerYaw)
-    omits the tilt terms — tan(inclination), ~1.7 at 60° dip — which makes the filter
-    over-confident in yaw whenever tilt is uncertain; keeping them makes the model exact.
+    rotated field is m - δφ × m, which gives y ≈ δφ_z - (m_D / H)(cos(dec)·δφ_x + sin(dec)·δφ_y),
+    H = |m_NE|, writing the field's azimuth as the declination. The pure 321-yaw Jacobian
+    (PX4 fuseYaw321, ArduPilot fuseEulerYaw) omits the tilt terms — tan(inclination), ~1.7 at
+    60° dip — which makes the filter over-confident whenever tilt is uncertain. The azimuth is
+    taken from the declination, not from the estimated field, so the tilt axis the compass
+    senses does not wander with the yaw estimate: a Jacobian that follows the estimate would
+    invent observability of the tilt/accel-bias direction that is unobservable at rest.
+    Returns H_world · R (δφ = R δθ).
     """
-    mn, me, md = m_ned
-    h2 = mn * mn + me * me
+    ratio = m_ned[2] / math.hypot(m_ned[0], m_ned[1])  # tan(inclination)
+    hx, hy = -ratio * math.cos(declination), -ratio * math.sin(declination)
     r = quat_to_dcm(q)
-    hx, hy = -md * mn / h2, -md * me / h2
     return np.array((hx * r[0][0] + hy * r[1][0] + r[2][0],
                      hx * r[0][1] + hy * r[1][1] + r[2][1],
                      hx * r[0][2] + hy * r[1][2] + r[2][2]))
@@ -1105,7 +1108,7 @@ class Eskf:
         if not self._yaw_aligned:
             self._reset_yaw(s)
             return
-        Hb = _heading_jacobian_body(q, m_w)
+        Hb = _heading_jacobian_body(q, m_w, prm.mag_declination)
         # Innovation = measured yaw - estimated yaw = declination - heading of the rotated field.
         y = wrap_pi(prm.mag_declination - math.atan2(m_w[1], m_w[0]))
         var = (prm.mag_noise / h) ** 2
