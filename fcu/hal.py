@@ -10,8 +10,12 @@ Contract:
   or ``None`` when there is none. They never block.
 - ``write_motors`` takes one PWM pulse width (µs) per motor, in motor-number order
   (ArduPilot numbering: 1 front-right, 2 rear-left, 3 front-left, 4 rear-right).
-- ``write_servos`` takes a mapping ``channel -> pulse µs`` for the non-motor outputs
-  (arm joints, gripper).
+- ``write_servos`` takes a mapping ``channel -> pulse µs`` for the non-motor outputs:
+  channels are 1-based output numbers as ArduPilot's SERVOn; the arm joints θ1..θ4 are
+  on :data:`SERVO_ARM_J1` … +3 and the gripper on :data:`SERVO_GRIPPER` (a fixed map in
+  this build; ArduPilot's SERVOn_FUNCTION remapping is not implemented).
+- ``read_joints`` returns the arm servos' feedback (joint encoders, jaw state), or None
+  when there is no new sample or no arm.
 - ``storage_*`` read and atomically replace a named blob (parameters, logs).
 - ``link_*`` move raw bytes to and from the ground-station link; the MAVLink codec in
   ``fcu/`` frames them.
@@ -24,7 +28,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Protocol, runtime_checkable
 
-from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, MagSample, VehicleState
+from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
+
+SERVO_ARM_J1 = 5  # θ1 base yaw; θ2, θ3, θ4 on 6, 7, 8
+SERVO_GRIPPER = 9
 
 
 @runtime_checkable
@@ -48,6 +55,8 @@ class Hal(Protocol):
     def read_mag(self) -> MagSample | None: ...
 
     def read_battery(self) -> BatterySample | None: ...
+
+    def read_joints(self) -> JointSample | None: ...
 
     def write_motors(self, pwm_us: Sequence[int]) -> None: ...
 

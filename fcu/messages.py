@@ -80,6 +80,20 @@ class BatterySample(NamedTuple):
     remaining_frac: float
 
 
+class JointSample(NamedTuple):
+    """Arm servo feedback: joint angles θ1..θ4 (rad), rates (rad/s), gripper jaw state.
+
+    jaw_gap_m: measured opening between the jaws (m); jaw_holding: the jaws are closed on
+    an object (the servo's current or a contact switch says so).
+    """
+
+    t_us: int
+    q_rad: tuple[float, float, float, float]
+    qd_rad_s: tuple[float, float, float, float]
+    jaw_gap_m: float
+    jaw_holding: bool
+
+
 class VehicleState(NamedTuple):
     """Estimated (or truth) vehicle state at the body origin (IMU location).
 

@@ -13,7 +13,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, MagSample, VehicleState
+from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
 from sitl.physics import QuadPhysics
 
 
@@ -74,6 +74,10 @@ class SimHal:
         self.tx = bytearray()
         self._last_imu_us = 0
         self._battery: BatterySample | None = None
+        # The articulated arm (sitl/arm_sim.py) plugs in here: ``joints.read_joints(t_us)``
+        # gives its servo feedback; ``servo_sinks`` receive every servo write.
+        self.joints = None
+        self.servo_sinks: list = []
 
     # clock
     def now_us(self) -> int:
@@ -115,6 +119,11 @@ class SimHal:
 
     def write_servos(self, pwm_us: Mapping[int, int]) -> None:
         self.servo_pwm.update(pwm_us)
+        for sink in self.servo_sinks:
+            sink(self.servo_pwm)
+
+    def read_joints(self) -> JointSample | None:
+        return None if self.joints is None else self.joints.read_joints(self.physics.t_us)
 
     # storage
     def storage_read(self, name: str) -> bytes | None:

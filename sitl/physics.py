@@ -37,6 +37,7 @@ class PhysicsConfig:
     start_enu_m: Vec3 = (0.0, 0.0, 0.0)
     start_yaw_enu_rad: float = 0.0
     payload: bool = True
+    arm: bool = False  # the articulated arm and gripper (sitl/arm_model.py) instead of the rigid block
     wind_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
     gui: bool = False
     solver_iterations: int = 10
@@ -64,7 +65,7 @@ class QuadPhysics:
         rest_z = -airframe.gear_foot_z_m + airframe.gear_foot_radius_m
         x0, y0, z0 = cfg.start_enu_m
         orn = pb.getQuaternionFromEuler((0.0, 0.0, cfg.start_yaw_enu_rad))
-        path = urdf_path or str(asset_path(cfg.payload))
+        path = urdf_path or str(asset_path(cfg.payload, arm=cfg.arm))
         self.body = pb.loadURDF(path, (x0, y0, z0 + rest_z), orn, useFixedBase=False,
                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         self.rest_height_m = rest_z
@@ -85,6 +86,10 @@ class QuadPhysics:
         self.rotor_thrust_n = (0.0, 0.0, 0.0, 0.0)
         self._truth: VehicleState | None = None
         self._truth_us = -1
+        # Other simulated parts (the arm, a package) hook in here: called with this
+        # object just before PyBullet steps (apply forces) and just after (read state).
+        self.pre_step_hooks: list = []
+        self.post_step_hooks: list = []
 
     def close(self) -> None:
         if pb.isConnected(self.client):
@@ -149,6 +154,8 @@ class QuadPhysics:
         body = self.body
         pb.applyExternalForce(body, -1, f_w, self.pos_enu, pb.WORLD_FRAME, physicsClientId=c)
         pb.applyExternalTorque(body, -1, t_w, pb.WORLD_FRAME, physicsClientId=c)
+        for hook in self.pre_step_hooks:
+            hook(self)
         pb.stepSimulation(physicsClientId=c)
         self.t_us += self.cfg.step_us
         self.pos_enu, self.orn_xyzw = pb.getBasePositionAndOrientation(body, physicsClientId=c)
@@ -158,6 +165,8 @@ class QuadPhysics:
         self.accel_enu = ((v1[0] - v0[0]) * inv, (v1[1] - v0[1]) * inv, (v1[2] - v0[2]) * inv)
         self.vel_enu = v1
         self._vel_prev = v1
+        for hook in self.post_step_hooks:
+            hook(self)
 
     def truth(self) -> VehicleState:
         """The true state at the body origin in the FCU's frames (NED about the world origin, FRD).

@@ -48,6 +48,11 @@ class Simulation:
             self.suite = SensorSuite(sc, cfg.seed)
             self.battery = BatteryModel(sc.battery)
         self.hal = SimHal(self.physics, self.suite, storage)
+        self.arm_sim = None
+        if cfg.physics.arm:
+            from sitl.arm_sim import ArmSim
+
+            self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed)
         self.fcu = copter_factory(self.hal) if copter_factory else Copter(self.hal)
         self.fcu_period_us = 1_000_000 // MAIN_RATE_HZ
         self.next_fcu_us = 0

@@ -73,15 +73,33 @@ def vehicle_urdf(af: Airframe = M300, payload: bool = True, extra_links: str = "
             f'do not edit. -->\n<robot name="{name}">\n{body}{block}{extra_links}\n</robot>\n')
 
 
-def asset_path(payload: bool) -> Path:
+ARM_MOUNT_FLU_M = (0.0, 0.0, -0.10)  # arm base 0.10 m below the body origin (FCU ARM_MNT_Z)
+
+
+def arm_vehicle_urdf(af: Airframe = M300) -> str:
+    """The airframe with the articulated arm and gripper of :mod:`sitl.arm_model` (no package)."""
+    from sitl.arm_model import arm_urdf_fragment
+
+    return vehicle_urdf(af, payload=True, extra_links=arm_urdf_fragment("body", ARM_MOUNT_FLU_M)).replace(
+        '<robot name="m300_payload">', '<robot name="m300_arm">')
+
+
+def asset_path(payload: bool, arm: bool = False) -> Path:
+    if arm:
+        return ASSETS / "m300_arm.urdf"
     return ASSETS / ("m300_payload.urdf" if payload else "m300.urdf")
 
 
+def render_assets() -> dict[Path, str]:
+    """Every generated asset and its text."""
+    return {asset_path(False): vehicle_urdf(payload=False), asset_path(True): vehicle_urdf(payload=True),
+            asset_path(True, arm=True): arm_vehicle_urdf()}
+
+
 def main() -> int:
-    for payload in (False, True):
-        path = asset_path(payload)
+    for path, text in render_assets().items():
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(vehicle_urdf(payload=payload))
+        tmp.write_text(text)
         tmp.replace(path)
         print(f"wrote {path.name}")
     return 0
