@@ -8,8 +8,20 @@ slower housekeeping. Everything reaches the world through the HAL passed in.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
+from fcu.arm.gripper import GripCommand, GripFeedback, Gripper, GripperParams, GripResult
+from fcu.arm.servo_manager import (
+    ArmCommand,
+    ArmCommandKind,
+    ArmInputs,
+    ArmOutput,
+    ArmParams,
+    ArmResult,
+    ArmServoManager,
+    prearm_check,
+)
 from fcu.control.attitude import AttitudeParams
 from fcu.control.controller import FlightController, PidCascade
 from fcu.control.mixer import (
@@ -28,7 +40,8 @@ from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
 from fcu.estimation.truth import TruthEstimator
 from fcu.geometry import quat_to_euler
-from fcu.hal import Hal
+from fcu.geometry import quat_rotate_inv
+from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER, Hal
 from fcu.log import FlightLog
 from fcu.messages import (
     NO_SATURATION,
@@ -37,6 +50,7 @@ from fcu.messages import (
     BaroSample,
     BatterySample,
     GnssSample,
+    JointSample,
     MagSample,
     MixerSaturation,
     RateSetpoint,
@@ -44,7 +58,7 @@ from fcu.messages import (
     VehicleState,
 )
 from fcu.modes import GuidedMode, LandMode, LandParams, hold_setpoint
-from fcu.params import ParamRegistry, param
+from fcu.params import ParamError, ParamRegistry, param
 from fcu.scheduler import Scheduler, Task
 from fcu.trajectory import Limits, Trajectory, Waypoint, WpnavParams
 
@@ -52,6 +66,9 @@ MAIN_RATE_HZ = 400
 # The position loop runs at 100 Hz, as PX4's does (it follows EKF2's 100 Hz filter); the
 # attitude and rate loops at the main rate.
 POS_RATE_HZ = 100
+ARM_RATE_HZ = 100  # arm servo manager (smart-servo bus rate)
+ARM_FEEDBACK_TIMEOUT_US = 1_000_000
+GRIP_OPEN_GAP_M = 0.10  # jaw opening above which the jaws count as open (jaw-switch feedback)
 _MAIN_PERIOD_S = 1.0 / MAIN_RATE_HZ
 EKF_TYPE_ESKF = 3
 EKF_TYPE_TRUTH = 10
@@ -78,7 +95,9 @@ class CommandError(ValueError):
 class Copter:
     """The FCU. Construct with a HAL, then call :meth:`tick` at 400 Hz of the HAL clock."""
 
-    def __init__(self, hal: Hal, load_params: bool = True) -> None:
+    def __init__(self, hal: Hal, load_params: bool = True, defaults: Mapping[str, float] | None = None) -> None:
+        """``defaults`` override built-in defaults for this airframe (a defaults file); values
+        persisted in the HAL's storage still win over them."""
         self.hal = hal
         self.params = ParamRegistry()
         reg = self.params
@@ -90,7 +109,16 @@ class Copter:
         self.wpnav = reg.add_group(WpnavParams(), "Waypoint navigation (WPNAV)")
         self.land_params = reg.add_group(LandParams(), "Landing (LAND)")
         self.ekf_params = reg.add_group(EkfParams(), "State estimator (EK3)")
-        self.param_problems = reg.load(hal) if load_params else []
+        self.arm_params = reg.add_group(ArmParams(), "Robotic arm (ARM)")
+        self.grip_params = reg.add_group(GripperParams(), "Gripper (GRIP)")
+        self.param_problems = []
+        for name, value in (defaults or {}).items():
+            try:
+                reg.set(name, float(value))
+            except ParamError as err:
+                self.param_problems.append(f"defaults: {err}")
+        if load_params:
+            self.param_problems += reg.load(hal)
         self._params_dirty = False
         self._estimator_change_pending = False
         reg.subscribe(self._on_param_set)
@@ -115,6 +143,8 @@ class Copter:
         self._landed_since_us: int | None = None
         self._takeoff_pending: float | None = None
         self.land_maybe = False
+        self._taking_off = False
+        self.arm_ff_enabled = True  # the benchmark compares with and without the coupling feed-forward
 
         z3 = (0.0, 0.0, 0.0)
         self.est = VehicleState(0, z3, z3, z3, (1.0, 0.0, 0.0, 0.0), z3, valid=False)
@@ -135,6 +165,16 @@ class Copter:
         self._pos_us: int | None = None
         self.dt = _MAIN_PERIOD_S
 
+        # Arm and gripper: the manager starts once the first servo feedback arrives.
+        self.arm_mgr: ArmServoManager | None = None
+        self.arm_out: ArmOutput | None = None
+        self.joints: JointSample | None = None
+        self._arm_cmd: ArmCommand | None = None
+        self.arm_replies: list[tuple[ArmCommand, ArmResult]] = []
+        self.gripper = Gripper(self.grip_params, 0)
+        self.payload_kg = 0.0
+        self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+
         self.TASKS = [
             # name, function, rate Hz, budget µs — the main loop, in data-flow order
             Task("read_sensors", self._task_read_sensors, 400, 30),
@@ -144,6 +184,8 @@ class Copter:
             Task("attitude_ctrl", self._task_attitude, 400, 30),
             Task("rate_ctrl", self._task_rate, 400, 30),
             Task("motors_output", self._task_motors, 400, 30),
+            Task("arm_servo", self._task_arm, ARM_RATE_HZ, 120, phase=1),
+            Task("gripper", self._task_gripper, 50, 20),
             # housekeeping
             Task("land_detector", self._task_land_detector, 50, 20),
             Task("battery", self._task_battery, 10, 20),
@@ -246,7 +288,7 @@ class Copter:
 
     def _task_rate(self) -> None:
         if self._control_active():
-            self.act_sp = self.controller.rate(self.rate_sp, self.est, self.dt, (0.0, 0.0, 0.0))
+            self.act_sp = self.controller.rate(self.rate_sp, self.est, self.dt, self.torque_ff_frd_nm)
 
     def _task_motors(self) -> None:
         dt = self.dt
@@ -279,6 +321,67 @@ class Copter:
         pwm = tuple(throttle_to_pwm(mot, u) for u in throttles)
         self.motor_pwm = pwm
         self.hal.write_motors(pwm)
+
+    def _arm_inputs(self, now: int, j: JointSample) -> ArmInputs:
+        e = self.est
+        # Apparent gravity in the arm frame A (FRD-aligned): g − a of the vehicle, rotated into the body.
+        a = e.accel_ned_m_s2
+        g_body = quat_rotate_inv(e.att_q, (-a[0], -a[1], GRAVITY_M_S2 - a[2]))
+        speed = math.hypot(e.vel_ned_m_s[0], e.vel_ned_m_s[1])
+        hovering = self.flying and self.mode is self.guided and self.guided.done(now) and speed < 0.5
+        taking_off = self._takeoff_pending is not None or (
+            self.flying and self.mode is self.guided and self._taking_off and not self.guided.done(now))
+        return ArmInputs(now, j.q_rad, j.qd_rad_s, self.payload_kg, g_body, hovering, taking_off,
+                         self.mode is self.land_mode, speed)
+
+    def _task_arm(self) -> None:
+        """Arm-servo manager: joint control, interlocks, and the coupling feed-forward."""
+        now = self.hal.now_us()
+        j = self.hal.read_joints()
+        if j is not None:
+            if all(math.isfinite(v) for v in (*j.q_rad, *j.qd_rad_s)):
+                self.joints = j
+            else:
+                self.nonfinite_inputs += 1
+        if not self.arm_params.enable:
+            self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+            self.arm_out = None
+            return
+        j = self.joints
+        if j is None or now - j.t_us > ARM_FEEDBACK_TIMEOUT_US:
+            self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+            return
+        if self.arm_mgr is None:
+            self.arm_mgr = ArmServoManager(self.arm_params, now, j.q_rad)
+        cmd, self._arm_cmd = self._arm_cmd, None
+        out = self.arm_mgr.update(self._arm_inputs(now, j), cmd)
+        self.arm_out = out
+        if out.reply is not None and cmd is not None:
+            self.arm_replies.append((cmd, out.reply.result))
+            if out.reply.reason:
+                self.send_statustext(f"Arm: {out.reply.reason}")
+        self.arm_replies.extend(out.completed)
+        st = out.status
+        # The vehicle must cancel the moment the arm puts on it (gravity and reaction).
+        m = st.moment_frd_nm
+        self.torque_ff_frd_nm = (-m[0], -m[1], -m[2]) if self.arm_ff_enabled else (0.0, 0.0, 0.0)
+        pwm = out.servo.pwm_us
+        self.hal.write_servos({SERVO_ARM_J1: pwm[0], SERVO_ARM_J1 + 1: pwm[1], SERVO_ARM_J1 + 2: pwm[2],
+                               SERVO_ARM_J1 + 3: pwm[3]})
+
+    def _task_gripper(self) -> None:
+        now = self.hal.now_us()
+        j = self.joints
+        fb = None
+        if j is not None and self.grip_params.fb_type == 1:
+            fb = GripFeedback(holding=j.jaw_holding, open=j.jaw_gap_m > GRIP_OPEN_GAP_M)
+        st = self.gripper.update(now, fb)
+        held = self.arm_params.pkg_mass if st.holding else 0.0
+        if held != self.payload_kg:
+            # Mass change at grasp and release goes straight into the thrust loop.
+            self.payload_kg = held
+            self.controller.set_payload_mass(held)
+        self.hal.write_servos({SERVO_GRIPPER: st.pwm_us})
 
     def _task_land_detector(self) -> None:
         """Landed when thrust is at its lower limit (or below a quarter of hover) and the vehicle is still."""
@@ -353,6 +456,7 @@ class Copter:
         h = self.estimator.health()
         if not h.arm_ready:
             raise CommandError(f"PreArm: estimator not ready: {h.reason or 'unhealthy'}")
+        self._arm_interlock("PreArm")
         if not self.est.valid:
             raise CommandError("PreArm: no valid state estimate")
         self.armed = True
@@ -362,6 +466,34 @@ class Copter:
         self.controller.reset()
         self.mode.enter(self.hal.now_us(), self.est, self._yaw())
         self._log_mode()
+
+    def _arm_interlock(self, what: str) -> None:
+        """Arming, take-off and landing need the arm present, healthy and stowed."""
+        if not self.arm_params.enable:
+            return
+        if self.arm_out is None:
+            raise CommandError(f"{what}: arm enabled but no servo feedback (ARM_ENABLE = 0 if not fitted)")
+        ok, reason = prearm_check(self.arm_out.status)
+        if not ok:
+            raise CommandError(f"{what}: {reason}")
+
+    # ---------------------------------------------------------------- arm and gripper commands
+    def arm_reach(self, target_arm_m: tuple[float, float, float], psi_rad: float = math.pi / 2,
+                  elbow: int = 1) -> None:
+        """Move the gripper to a point of the arm frame A (FRD-aligned, m); only while hovering."""
+        self._arm_cmd = ArmCommand(ArmCommandKind.REACH_POINT, target_arm_m, psi_rad, elbow)
+
+    def arm_joints(self, q_rad: tuple[float, float, float, float]) -> None:
+        """Move the arm to joint angles θ1..θ4 (rad)."""
+        self._arm_cmd = ArmCommand(ArmCommandKind.REACH_JOINTS, q_target_rad=q_rad)
+
+    def arm_stow(self) -> None:
+        self._arm_cmd = ArmCommand(ArmCommandKind.STOW)
+
+    def grip(self, grab: bool) -> GripResult:
+        """DO_GRIPPER: grab (True) or release; the result is final only once the gripper confirms."""
+        now = self.hal.now_us()
+        return self.gripper.grab(now) if grab else self.gripper.release(now)
 
     def disarm(self, reason: str = "commanded", force: bool = False) -> None:
         """Disarm; refused in flight unless forced."""
@@ -403,6 +535,7 @@ class Copter:
             raise CommandError("take-off needs GUIDED mode")
         if self.flying:
             raise CommandError("take-off refused: already flying")
+        self._arm_interlock("take-off refused")
         self._takeoff_pending = alt_m
         self.spool_desired = THROTTLE_UNLIMITED
 
@@ -413,6 +546,7 @@ class Copter:
         top = Waypoint((p[0], p[1], p[2] - alt_m), yaw)
         self.guided.set_trajectory(Trajectory(start, [top], Limits.from_params(self.wpnav), now))
         self.flying = True
+        self._taking_off = True
         self._log_mode()
 
     def fly_waypoints(self, waypoints: list[Waypoint], speed_m_s: float | None = None,
@@ -425,6 +559,7 @@ class Copter:
         start = Waypoint(here.pos_ned_m, here.yaw_rad, hold_start_s)
         traj = Trajectory(start, waypoints, Limits.from_params(self.wpnav, speed_m_s), now)
         self.guided.set_trajectory(traj)
+        self._taking_off = False
         return traj
 
     def land(self) -> None:

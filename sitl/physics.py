@@ -38,6 +38,7 @@ class PhysicsConfig:
     start_yaw_enu_rad: float = 0.0
     payload: bool = True
     arm: bool = False  # the articulated arm and gripper (sitl/arm_model.py) instead of the rigid block
+    arm_start_deg: tuple[float, float, float, float] = (0.0, 5.0, 170.0, -25.0)  # θ1..θ4 at boot: folded
     wind_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
     gui: bool = False
     solver_iterations: int = 10
@@ -71,6 +72,11 @@ class QuadPhysics:
         self.rest_height_m = rest_z
         for link in range(-1, pb.getNumJoints(self.body, physicsClientId=c)):
             pb.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        if cfg.arm:
+            names = {pb.getJointInfo(self.body, j, physicsClientId=c)[1].decode(): j
+                     for j in range(pb.getNumJoints(self.body, physicsClientId=c))}
+            for k, deg in enumerate(cfg.arm_start_deg):
+                pb.resetJointState(self.body, names[f"arm_j{k + 1}"], math.radians(deg), physicsClientId=c)
         pb.changeDynamics(self.body, -1, lateralFriction=0.8, physicsClientId=c)
 
         self.t_us = 0
@@ -195,6 +201,32 @@ class QuadPhysics:
         for link in range(pb.getNumJoints(self.body, physicsClientId=c)):
             m += pb.getDynamicsInfo(self.body, link, physicsClientId=c)[0]
         return m
+
+    def composite_inertia(self) -> tuple[float, tuple[float, float, float], tuple[float, float, float]]:
+        """Mass (kg), centre of mass (body FLU, m) and principal-axis inertia (Ixx, Iyy, Izz about the
+        centre of mass along the body axes, kg·m²) of the whole multibody in its current pose."""
+        import numpy as np
+
+        c = self.client
+        pos, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        r_wb = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        p_b = np.array(pos)
+        parts = []
+        info = pb.getDynamicsInfo(self.body, -1, physicsClientId=c)
+        parts.append((info[0], np.zeros(3), np.eye(3), np.array(info[2])))
+        for link in range(pb.getNumJoints(self.body, physicsClientId=c)):
+            info = pb.getDynamicsInfo(self.body, link, physicsClientId=c)
+            ls = pb.getLinkState(self.body, link, physicsClientId=c)
+            com_w, orn_w = np.array(ls[0]), ls[1]
+            r_wl = np.array(pb.getMatrixFromQuaternion(orn_w)).reshape(3, 3)
+            parts.append((info[0], r_wb.T @ (com_w - p_b), r_wb.T @ r_wl, np.array(info[2])))
+        m = sum(pt[0] for pt in parts)
+        com = sum(pt[0] * pt[1] for pt in parts) / m
+        inertia = np.zeros((3, 3))
+        for mi, ri, rot, diag in parts:
+            d = ri - com
+            inertia += rot @ np.diag(diag) @ rot.T + mi * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
+        return m, tuple(com), (inertia[0, 0], inertia[1, 1], inertia[2, 2])
 
     def electrical_current_a(self, voltage_v: float, efficiency: float = 0.7) -> float:
         """Battery current (A) drawn by the rotors: aerodynamic power k_M ω³ over efficiency and voltage."""

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from fcu.copter import MAIN_RATE_HZ, Copter
+from sitl.frame_params import frame_defaults
 from sitl.hal_sim import SimHal
 from sitl.physics import PhysicsConfig, QuadPhysics
 
@@ -53,7 +54,7 @@ class Simulation:
             from sitl.arm_sim import ArmSim
 
             self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed)
-        self.fcu = copter_factory(self.hal) if copter_factory else Copter(self.hal)
+        self.fcu = copter_factory(self.hal) if copter_factory else Copter(self.hal, defaults=frame_defaults(self.physics))
         self.fcu_period_us = 1_000_000 // MAIN_RATE_HZ
         self.next_fcu_us = 0
         self._battery_period_us = 1_000_000 // cfg.battery_rate_hz

@@ -108,8 +108,6 @@ def fly_path(cfg: DeliveryConfig, sim: Simulation | None = None) -> tuple[Flight
             c.params.set("EK3_SRC1_POSZ", 3)
     if cfg.configure is not None:
         cfg.configure(c)
-    if not cfg.payload:
-        c.params.set("VEH_MASS", sim.physics.total_mass_kg())
     sim.run_until(lambda: c.health().arm_ready, 60.0)
     rec.events.append((sim.t_us * 1e-6, "arm"))
     c.arm()

@@ -51,6 +51,10 @@ class FlightController(Protocol):
         """Forget all loop state (on arming, mode change to a fresh start)."""
         ...
 
+    def set_payload_mass(self, mass_kg: float) -> None:
+        """Mass carried beyond VEH_MASS (the package in the gripper), kg; used from the next step."""
+        ...
+
     def relax_attitude(self) -> None:
         """Clear the integrators that act through attitude (rate loop, horizontal velocity) and keep
         the vertical one: used while touching down, so that nothing winds up against the ground."""
@@ -69,9 +73,14 @@ class PidCascade:
         self._pos_state = POS_RESET
         self._rate_state = RATE_RESET
         self._sat = NO_SATURATION
+        self._payload_kg = 0.0
+
+    def set_payload_mass(self, mass_kg: float) -> None:
+        self._payload_kg = mass_kg
 
     def position(self, ref: TrajectorySetpoint, est: VehicleState, dt: float) -> AttitudeSetpoint:
-        sp, self._pos_state = position_step(self.pos_params, self._pos_state, ref, est, self._sat, dt)
+        sp, self._pos_state = position_step(self.pos_params, self._pos_state, ref, est, self._sat, dt,
+                                            self._payload_kg)
         return sp
 
     def attitude(self, sp: AttitudeSetpoint, est: VehicleState, dt: float) -> RateSetpoint:

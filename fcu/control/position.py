@@ -51,8 +51,9 @@ class PosControlParams:
                            "Lead of the acceleration feed-forward (a + lead·jerk) that cancels the rotor-speed lag; "
                            "set to the motor time constant.")
     angle_max: float = param("ANGLE_MAX", 3000, "cdeg", 1000, 8000, "Largest lean angle in flight.")
-    mass: float = param("VEH_MASS", 8.732, "kg", 0.5, 50.0,
-                        "Take-off mass used to turn acceleration into thrust (airframe + arm + package).")
+    mass: float = param("VEH_MASS", 8.22, "kg", 0.5, 50.0,
+                        "Vehicle mass without payload (airframe with batteries + arm), used to turn acceleration "
+                        "into thrust; a package in the gripper adds ARM_PKG_MASS.")
 
 
 class PosState(NamedTuple):
@@ -81,8 +82,12 @@ def position_step(
     est: VehicleState,
     sat: MixerSaturation,
     dt: float,
+    extra_mass_kg: float = 0.0,
 ) -> tuple[AttitudeSetpoint, PosState]:
-    """One position/velocity update; returns the attitude setpoint and the new loop state."""
+    """One position/velocity update; returns the attitude setpoint and the new loop state.
+
+    extra_mass_kg: mass carried beyond VEH_MASS (a package in the gripper), kg.
+    """
     pn, pe, pd = est.pos_ned_m
     vn, ve, vd = est.vel_ned_m_s
     rp, rv, ra = ref.pos_ned_m, ref.vel_ned_m_s, ref.accel_ned_m_s2
@@ -114,7 +119,7 @@ def position_step(
         sn = sn._replace(integ=s.vn.integ)
         se = se._replace(integ=s.ve.integ)
 
-    att = thrust_vector_to_attitude(p.mass, (an, ae, ad), ref, est, tilt_max, p.ff_lead)
+    att = thrust_vector_to_attitude(p.mass + extra_mass_kg, (an, ae, ad), ref, est, tilt_max, p.ff_lead)
     return att, PosState(sn, se, sd)
 
 

@@ -38,9 +38,9 @@ class RateParams:
     yaw_d: float = param("ATC_RAT_YAW_D", 0.0, "", 0.0, 10.0, "Yaw rate derivative gain.")
     yaw_imax: float = param("ATC_RAT_YAW_IMAX", 5.0, "rad/s²", 0.0, 100.0, "Yaw rate integrator limit.")
     yaw_fltd: float = param("ATC_RAT_YAW_FLTD", 20.0, "Hz", 0.0, 200.0, "Yaw rate derivative filter (N = 2π·f).")
-    ixx: float = param("VEH_IXX", 0.288, "kg·m²", 0.001, 50.0, "Vehicle roll inertia about the body x axis.")
-    iyy: float = param("VEH_IYY", 0.288, "kg·m²", 0.001, 50.0, "Vehicle pitch inertia about the body y axis.")
-    izz: float = param("VEH_IZZ", 0.410, "kg·m²", 0.001, 50.0, "Vehicle yaw inertia about the body z axis.")
+    ixx: float = param("VEH_IXX", 0.2514, "kg·m²", 0.001, 50.0, "Vehicle roll inertia about the body x axis.")
+    iyy: float = param("VEH_IYY", 0.3158, "kg·m²", 0.001, 50.0, "Vehicle pitch inertia about the body y axis.")
+    izz: float = param("VEH_IZZ", 0.465, "kg·m²", 0.001, 50.0, "Vehicle yaw inertia about the body z axis.")
 
 
 class RateState(NamedTuple):

@@ -181,14 +181,18 @@ def _flat(i: int, j: int) -> int:
 
 
 # Flat indices of the non-identity entries of the transition matrix F, in the order that
-# Eskf._predict_covariance lists their values: F_pv, F_θg (diagonals), F_pθ, F_vθ, F_pa, F_va, F_θθ.
+# Eskf._predict_covariance lists their values: F_pv, F_θg (diagonals), F_pθ, F_vθ, F_pg, F_vg,
+# F_pa, F_va, F_θθ.
 _F_IDX = np.array(
     [_flat(i, i + 3) for i in range(3)] + [_flat(i + 6, i + 9) for i in range(3)]
     + [_flat(i, 6 + j) for i in range(3) for j in range(3)]
     + [_flat(3 + i, 6 + j) for i in range(3) for j in range(3)]
+    + [_flat(i, 9 + j) for i in range(3) for j in range(3)]
+    + [_flat(3 + i, 9 + j) for i in range(3) for j in range(3)]
     + [_flat(i, 12 + j) for i in range(3) for j in range(3)]
     + [_flat(3 + i, 12 + j) for i in range(3) for j in range(3)]
     + [_flat(6 + i, 6 + j) for i in range(3) for j in range(3)]
+    + [_flat(6, 10), _flat(6, 11), _flat(7, 9), _flat(7, 11), _flat(8, 9), _flat(8, 10)]
 )
 # Flat indices of the process-noise entries: diagonal (15), then position-velocity cross terms (6).
 _Q_IDX = np.array([_flat(i, i) for i in range(N_STATES)]
@@ -331,38 +335,113 @@ def joseph_update(
     covariance, innovation (m,) = z - h(x), all in the measurement's units.
     Returns (δx (n,), P⁺ (n x n)).
     """
-    PHt = P @ H.T
-    if H.shape[0] == 1:  # scalar measurement: no matrix inverse
-        K = PHt * (1.0 / (float(H[0] @ PHt[:, 0]) + float(R[0, 0])))
+    eye = _EYE15 if P.shape[0] == N_STATES else np.eye(P.shape[0])
+    if H.shape[0] == 1:  # scalar measurement: vectors instead of matrices, no inverse
+        h = H[0]
+        r = float(R[0, 0])
+        k = P @ h
+        k *= 1.0 / (float(h @ k) + r)
+        A = eye - k[:, None] * h
+        P_post = A @ P @ A.T
+        P_post += (r * k)[:, None] * k
+        dx = k * float(innovation[0])
     else:
+        PHt = P @ H.T
         K = PHt @ np.linalg.inv(H @ PHt + R)
-    A = _EYE15 - K @ H if P.shape[0] == N_STATES else np.eye(P.shape[0]) - K @ H
-    P_post = A @ P @ A.T + K @ R @ K.T
+        A = eye - K @ H
+        P_post = A @ P @ A.T + K @ R @ K.T
+        dx = K @ innovation
     P_post += P_post.T
     P_post *= 0.5
-    return K @ innovation, P_post
+    return dx, P_post
 
 
-def _integrate(p: Vec3, v: Vec3, q: Quat, w: Vec3, f: Vec3, dt: float) -> tuple[Vec3, Vec3, Quat, Vec3]:
+def strapdown_step(p: Vec3, v: Vec3, q: Quat, w: Vec3, f: Vec3, dt: float) -> tuple[Vec3, Vec3, Quat, Vec3]:
     """One strapdown step of the nominal kinematics [Solà §5.4.1].
 
     w: bias-corrected body rate (rad/s), f: bias-corrected specific force (m/s²), both FRD,
     taken as interval means over dt (s). The specific force is rotated with the mid-interval
     attitude, R(q ⊗ Exp(½ w dt)) f ≈ R(q)(f + ½dt·w × f), which removes the first-order
-    sculling-like error of using the start attitude. Returns (p, v, q, a_sf) with a_sf the
-    NED specific force (m/s², without gravity).
+    sculling-like error of using the start attitude; q ← q ⊗ Exp(w dt). Returns (p, v, q, a_sf)
+    with a_sf the NED specific force (m/s², without gravity). Quaternion algebra is inlined
+    (same formulas as fcu.geometry): this runs twice per IMU sample.
     """
     hd = 0.5 * dt
     wx, wy, wz = w
     fx, fy, fz = f
-    fm = (fx + hd * (wy * fz - wz * fy), fy + hd * (wz * fx - wx * fz), fz + hd * (wx * fy - wy * fx))
-    ax, ay, az = quat_rotate(q, fm)
+    # mid-interval specific force, body frame
+    mx = fx + hd * (wy * fz - wz * fy)
+    my = fy + hd * (wz * fx - wx * fz)
+    mz = fz + hd * (wx * fy - wy * fx)
+    # rotate to NED: v + 2w(u × v) + 2u × (u × v), u = (x, y, z)
+    qw, qx, qy, qz = q
+    tx = 2.0 * (qy * mz - qz * my)
+    ty = 2.0 * (qz * mx - qx * mz)
+    tz = 2.0 * (qx * my - qy * mx)
+    ax = mx + qw * tx + (qy * tz - qz * ty)
+    ay = my + qw * ty + (qz * tx - qx * tz)
+    az = mz + qw * tz + (qx * ty - qy * tx)
     gz = az + GRAVITY_M_S2
     hdt2 = hd * dt
     p = (p[0] + v[0] * dt + ax * hdt2, p[1] + v[1] * dt + ay * hdt2, p[2] + v[2] * dt + gz * hdt2)
     v = (v[0] + ax * dt, v[1] + ay * dt, v[2] + gz * dt)
-    q = quat_normalize(quat_mul(q, quat_from_rotvec((wx * dt, wy * dt, wz * dt))))
-    return p, v, q, (ax, ay, az)
+    # q ⊗ Exp(w dt)
+    rx, ry, rz = wx * dt, wy * dt, wz * dt
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle > 1e-9:
+        dw = math.cos(0.5 * angle)
+        k = math.sin(0.5 * angle) / angle
+    else:
+        dw, k = 1.0, 0.5
+    dx, dy, dz = rx * k, ry * k, rz * k
+    nw = qw * dw - qx * dx - qy * dy - qz * dz
+    nx = qw * dx + qx * dw + qy * dz - qz * dy
+    ny = qw * dy - qx * dz + qy * dw + qz * dx
+    nz = qw * dz + qx * dy - qy * dx + qz * dw
+    n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return p, v, (nw * n, nx * n, ny * n, nz * n), (ax, ay, az)
+
+
+def error_transition(q0: Quat, q1: Quat, dv_ned: Vec3 | list[float], T: float) -> np.ndarray:
+    """Error-state transition matrix F (15x15) over an interval of T seconds [Solà §5.4.3, composed].
+
+    q0, q1: nominal attitude at the start and end of the interval; dv_ned: NED specific-force
+    velocity change over it, m/s (Σ R·(f - b_a)·dt, gravity excluded). Blocks (R0 = R(q0),
+    ΔR = R(q0)ᵀR(q1)): F_pv = I·T, F_vθ = -[Δv]× R0, F_pθ = ½T·F_vθ, F_vg = -½T·F_vθ,
+    F_pg = -⅙T²·F_vθ, F_va = -T·(R0+R1)/2, F_pa = -T²·(2R0+R1)/6, F_θθ = ΔRᵀ, F_θg = -T·(I - ½[Δθ]×)
+    (Δθ the body rotation over the interval).
+    F is assembled from floats in one indexed store (numpy call overhead dominates in CPython).
+    """
+    r = quat_to_dcm(q0)
+    dr = quat_to_dcm(quat_mul(quat_conj(q0), q1))
+    dvx, dvy, dvz = dv_ned
+    # F_vθ[:, j] = -(Δv × R0[:, j])
+    fvt = [
+        dvz * r[1][0] - dvy * r[2][0], dvz * r[1][1] - dvy * r[2][1], dvz * r[1][2] - dvy * r[2][2],
+        dvx * r[2][0] - dvz * r[0][0], dvx * r[2][1] - dvz * r[0][1], dvx * r[2][2] - dvz * r[0][2],
+        dvy * r[0][0] - dvx * r[1][0], dvy * r[0][1] - dvx * r[1][1], dvy * r[0][2] - dvx * r[1][2],
+    ]
+    hT = 0.5 * T
+    r1 = quat_to_dcm(q1)
+    r0 = [*r[0], *r[1], *r[2]]
+    ra = [*r1[0], *r1[1], *r1[2]]
+    vals = [T, T, T, -T, -T, -T]
+    vals += [x * hT for x in fvt]
+    vals += fvt
+    vals += [-x * hT * T / 3.0 for x in fvt]
+    vals += [-x * hT for x in fvt]
+    # attitude varies ~linearly over T: ∫R dt ≈ T(R0+R1)/2, ∫(T-t)R dt ≈ T²(2R0+R1)/6
+    vals += [-(2.0 * a + b) * T * T / 6.0 for a, b in zip(r0, ra, strict=True)]
+    vals += [-(a + b) * hT for a, b in zip(r0, ra, strict=True)]
+    vals += [dr[0][0], dr[1][0], dr[2][0], dr[0][1], dr[1][1], dr[2][1], dr[0][2], dr[1][2], dr[2][2]]
+    # F_θg off-diagonal: ½T·[Δθ]× with Δθ ≈ 2·vec(q0* ⊗ q1), the body rotation over the interval
+    dq = quat_mul(quat_conj(q0), q1)
+    s = T if dq[0] >= 0.0 else -T  # T·½·2, sign-fixed to the short rotation
+    ax, ay, az = dq[1] * s, dq[2] * s, dq[3] * s
+    vals += [-az, ay, az, -ax, -ay, ax]
+    F = _EYE15.copy()
+    F.flat[_F_IDX] = vals
+    return F
 
 
 def _noise_sigma(reported: float, floor: float) -> float:
@@ -741,7 +820,7 @@ class Eskf:
         if ac is not _ZERO3:  # small world-frame correction rotation: Exp(c) ≈ (1, c/2), renormalised below
             qo = quat_mul((1.0, 0.5 * ac[0], 0.5 * ac[1], 0.5 * ac[2]), qo)
             self._att_corr = _ZERO3
-        po, vo, qo, a_sf = _integrate(self._po, self._vo, qo, w, f, dt)
+        po, vo, qo, a_sf = strapdown_step(self._po, self._vo, qo, w, f, dt)
         self._po, self._vo, self._qo = po, vo, qo
         cp, cv = self._cp, self._cv
         self._out_hist.append((t, (po[0] - cp[0], po[1] - cp[1], po[2] - cp[2]),
@@ -765,7 +844,7 @@ class Eskf:
         bg, ba = self._bg, self._ba
         w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
         f = (accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2])
-        self._p, self._v, self._q, a_sf = _integrate(self._p, self._v, self._q, w, f, dt)
+        self._p, self._v, self._q, a_sf = strapdown_step(self._p, self._v, self._q, w, f, dt)
         acc = self._acc_dv
         acc[0] += a_sf[0] * dt
         acc[1] += a_sf[1] * dt
@@ -777,39 +856,18 @@ class Eskf:
             self._predict_covariance()
 
     def _predict_covariance(self) -> None:
-        """P ← F P Fᵀ + Q over the accumulated interval T [Solà §5.4.3, composed over T].
+        """P ← F P Fᵀ + Q over the accumulated interval T (F from :func:`error_transition`).
 
-        With R0 the attitude at the start, ΔR the body rotation over T and Δv the NED
-        specific-force velocity change: F_pv = I·T, F_vθ = -[Δv]× R0, F_pθ = ½T·F_vθ,
-        F_va = -R0·T, F_pa = -½T²·R0, F_θθ = ΔRᵀ, F_θg = -I·T; Q from the noise densities
-        integrated over T (velocity σ_a²T, position σ_a²T³/3, cross σ_a²T²/2, attitude σ_g²T,
-        biases σ²T). F is assembled from floats in one indexed store (numpy call overhead
-        dominates a 15x15 product in CPython).
+        Q from the noise densities integrated over T [Solà §5.4.3 with continuous-time
+        densities]: velocity σ_a²T, position σ_a²T³/3, position-velocity σ_a²T²/2, attitude
+        σ_g²T, biases σ_bg²T and σ_ba²T.
         """
         T = self._acc_T
         if self._acc_n == 0 or T <= 0.0:
             return
         prm = self.params
-        q0 = self._acc_q0
-        r = quat_to_dcm(q0)
-        dr = quat_to_dcm(quat_mul(quat_conj(q0), self._q))
-        dvx, dvy, dvz = self._acc_dv
-        # F_vθ[:, j] = -(Δv × R0[:, j])
-        fvt = [
-            dvz * r[1][0] - dvy * r[2][0], dvz * r[1][1] - dvy * r[2][1], dvz * r[1][2] - dvy * r[2][2],
-            dvx * r[2][0] - dvz * r[0][0], dvx * r[2][1] - dvz * r[0][1], dvx * r[2][2] - dvz * r[0][2],
-            dvy * r[0][0] - dvx * r[1][0], dvy * r[0][1] - dvx * r[1][1], dvy * r[0][2] - dvx * r[1][2],
-        ]
+        F = error_transition(self._acc_q0, self._q, self._acc_dv, T)
         hT = 0.5 * T
-        r0 = [*r[0], *r[1], *r[2]]
-        vals = [T, T, T, -T, -T, -T]
-        vals += [x * hT for x in fvt]
-        vals += fvt
-        vals += [-x * hT * T for x in r0]
-        vals += [-x * T for x in r0]
-        vals += [dr[0][0], dr[1][0], dr[2][0], dr[0][1], dr[1][1], dr[2][1], dr[0][2], dr[1][2], dr[2][2]]
-        F = _EYE15.copy()
-        F.flat[_F_IDX] = vals
         P = F @ self._P @ F.T
         qa = prm.accel_noise**2
         qp, qpv, qv = qa * T**3 / 3.0, qa * T * hT, qa * T
