@@ -8,10 +8,14 @@ import platform
 import tempfile
 from pathlib import Path
 
+from sitl.scenarios import DELIVERY_PATH_1  # re-exported for the benchmarks
+
+__all__ = ["BENCH_DOC", "DELIVERY_PATH_1", "ROOT", "atomic_write_text", "machine_note", "print_json",
+           "update_doc_section"]
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH_DOC = ROOT / "docs" / "benchmarks.md"
 
-from sitl.scenarios import DELIVERY_PATH_1  # noqa: F401  (re-exported for the benchmarks)
 
 _HEADER = """# Benchmarks
 

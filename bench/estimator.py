@@ -23,16 +23,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import matplotlib  # noqa: E402
+import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section  # noqa: E402
-from fcu.estimation.eskf import Eskf  # noqa: E402
-from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec  # noqa: E402
-from gcs_tools.report import plot_tracking  # noqa: E402
-from sitl.scenarios import DeliveryConfig, fly_path  # noqa: E402
+from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section
+from fcu.estimation.eskf import Eskf
+from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec
+from gcs_tools.report import plot_tracking
+from sitl.scenarios import DeliveryConfig, fly_path
+
 
 def run(gnss: str, seed: int) -> tuple[dict, dict]:
     series: dict[str, list] = {"t": [], "p_err": [], "v_err": [], "tilt_err": [], "yaw_err": [], "est": [], "pos": []}

@@ -18,9 +18,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import machine_note, print_json, update_doc_section  # noqa: E402
-from fcu.trajectory import Waypoint  # noqa: E402
-from sitl.runner import SimConfig, Simulation  # noqa: E402
+from bench.common import machine_note, print_json, update_doc_section
+from fcu.trajectory import Waypoint
+from sitl.runner import SimConfig, Simulation
 
 
 def _mission(sim: Simulation, seconds: float) -> None:

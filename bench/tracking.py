@@ -16,9 +16,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section  # noqa: E402
-from gcs_tools.report import plot_tracking, write_summary  # noqa: E402
-from sitl.scenarios import DeliveryConfig, fly_path  # noqa: E402
+from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section
+from gcs_tools.report import plot_tracking, write_summary
+from sitl.scenarios import DeliveryConfig, fly_path
 
 PAPER_RMS_M = {True: {"x": 0.037, "y": 0.037, "z": 0.012}, False: {"x": 0.038, "y": 0.038, "z": 0.011}}
 CONTROLLERS = ("pid",)

@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from fcu.arm.gripper import GripCommand, GripFeedback, Gripper, GripperParams, GripResult
+from fcu.arm.gripper import GripFeedback, Gripper, GripperParams, GripResult
 from fcu.arm.servo_manager import (
     ArmCommand,
     ArmCommandKind,
@@ -39,8 +39,7 @@ from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
 from fcu.estimation.truth import TruthEstimator
-from fcu.geometry import quat_to_euler
-from fcu.geometry import quat_rotate_inv
+from fcu.geometry import quat_rotate_inv, quat_to_euler
 from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER, Hal
 from fcu.log import FlightLog
 from fcu.messages import (

@@ -244,7 +244,8 @@ class ParamRegistry:
             e = self._entries[name]
             if e.group_title != current:
                 current = e.group_title
-                out += [f"## {current}", "", "| Name | Default | Range | Units | Description |", "|---|---|---|---|---|"]
+                out += [f"## {current}", "", "| Name | Default | Range | Units | Description |",
+                        "|---|---|---|---|---|"]
             m = e.meta
             default = f"{int(m.default)}" if m.integer else f"{m.default:g}"
             desc = m.description

@@ -8,9 +8,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
+import matplotlib.pyplot as plt
 
-from sitl.scenarios import FlightRecord  # noqa: E402
+from sitl.scenarios import FlightRecord
 
 
 def _save(fig, path: Path) -> Path:

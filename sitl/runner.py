@@ -54,7 +54,10 @@ class Simulation:
             from sitl.arm_sim import ArmSim
 
             self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed)
-        self.fcu = copter_factory(self.hal) if copter_factory else Copter(self.hal, defaults=frame_defaults(self.physics))
+        if copter_factory is not None:
+            self.fcu = copter_factory(self.hal)
+        else:
+            self.fcu = Copter(self.hal, defaults=frame_defaults(self.physics))
         self.fcu_period_us = 1_000_000 // MAIN_RATE_HZ
         self.next_fcu_us = 0
         self._battery_period_us = 1_000_000 // cfg.battery_rate_hz

@@ -44,13 +44,15 @@ def vehicle_urdf(af: Airframe = M300, payload: bool = True, extra_links: str = "
         f'<geometry><cylinder radius="0.012" length="{-fz:g}"/></geometry></visual>'
         for sx in (1, -1) for sy in (1, -1)
     )
+    arms = "\n    ".join(
+        f'<visual><origin rpy="0 0 {yaw}"/><geometry><box size="{af.diagonal_wheelbase_m:g} 0.04 0.03"/></geometry>'
+        '</visual>' for yaw in ("0.7853981634", "-0.7853981634"))
     body = f"""  <link name="body">
     <inertial><origin xyz="0 0 0"/><mass value="{af.body_mass_kg:g}"/>
       <inertia ixx="{af.body_ixx:g}" iyy="{af.body_iyy:g}" izz="{af.body_izz:g}" ixy="0" ixz="0" iyz="0"/>
     </inertial>
     <visual><geometry><box size="0.42 0.24 0.16"/></geometry></visual>
-    <visual><origin rpy="0 0 0.7853981634"/><geometry><box size="{af.diagonal_wheelbase_m:g} 0.04 0.03"/></geometry></visual>
-    <visual><origin rpy="0 0 -0.7853981634"/><geometry><box size="{af.diagonal_wheelbase_m:g} 0.04 0.03"/></geometry></visual>
+    {arms}
 {rotors}
 {legs}
     <collision><geometry><box size="0.42 0.24 0.16"/></geometry></collision>

@@ -50,7 +50,7 @@ def test_motor_signs_match_arducopter_quad_x():
 def test_yaw_yields_first_under_saturation():
     res = mix(P, HOVER * 1.6, (0.0, 0.0, 3.0))
     assert res.saturation.yaw_pos and not res.saturation.roll_pos
-    total, _, _, rz = wrench_of(P, res.thrust_n)
+    _total, _, _, rz = wrench_of(P, res.thrust_n)
     assert 0.0 <= rz < 3.0
     f_max = P.thst_max * throttle_to_thrust(P.spin_max, P.thst_expo)
     assert max(res.thrust_n) <= f_max + 1e-9

@@ -45,7 +45,7 @@ def test_rejects_with_reason_and_keeps_value(name, value, match):
 
 
 def test_persistence_round_trip_and_bad_lines():
-    reg, grp = make()
+    reg, _grp = make()
     reg.set("DEMO_GAIN", 7.25)
     reg.set("DEMO_COUNT", 9)
     store = MemoryStorage()
