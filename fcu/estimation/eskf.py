@@ -31,7 +31,7 @@ horizon with its position advanced by the estimated velocity times the lateness.
 
 Covariance prediction runs every ``EK3_COV_DIV`` IMU samples from the accumulated
 world-frame delta velocity and the attitude change over the interval (the exact
-composition of [Solà §5.4.3]'s per-sample Jacobians to first order in the interval), and
+composition of [Solà §5.4.3]'s per-sample Jacobians to second order in the interval), and
 is always brought up to date before a measurement is fused.
 
 Measurements
@@ -39,8 +39,9 @@ Measurements
 - GNSS horizontal position and 3-D velocity (height too when ``EK3_SRC1_POSZ`` = GPS);
   noise is the receiver's reported accuracy floored by the ``*_M_NSE`` parameters.
 - Baro height (``BaroSample.alt_m``, up = -p_D) when ``EK3_SRC1_POSZ`` = Baro.
-- Compass: yaw from the body field rotated by the current attitude (tilt-compensated),
-  minus ``COMPASS_DEC``, fused as a 321-yaw measurement.
+- Compass: heading of the body field rotated by the current attitude (tilt-compensated),
+  compared with ``COMPASS_DEC``, fused as a yaw measurement whose Jacobian also carries its
+  (real) sensitivity to tilt errors — see :func:`_heading_jacobian_body`.
 
 Updates use the Joseph form [Solà §6.1], then injection and the reset with its attitude
 Jacobian G = I - [½δθ]× [Solà §6.2-6.3.1]. Innovation gates are in ArduPilot's
@@ -171,6 +172,7 @@ ATT_FLAG_MAX_TILT_STD_RAD = 0.2  # attitude flag drops above this tilt σ, rad
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 _NEVER_US = 2**62  # "no sample queued" sentinel time, µs
+_LONG_AGO_US = -(10**15)  # "never happened" sentinel for last-event times, µs
 _I3 = np.eye(3)
 _EYE15 = np.eye(N_STATES)
 _EYE15.setflags(write=False)
@@ -181,7 +183,7 @@ def _flat(i: int, j: int) -> int:
 
 
 # Flat indices of the non-identity entries of the transition matrix F, in the order that
-# Eskf._predict_covariance lists their values: F_pv, F_θg (diagonals), F_pθ, F_vθ, F_pg, F_vg,
+# error_transition lists their values: F_pv, F_θg (diagonals), F_pθ, F_vθ, F_pg, F_vg,
 # F_pa, F_va, F_θθ.
 _F_IDX = np.array(
     [_flat(i, i + 3) for i in range(3)] + [_flat(i + 6, i + 9) for i in range(3)]
@@ -287,6 +289,7 @@ class EskfCounters:
     meas_stale: int = 0
     meas_queue_overflow: int = 0
     gnss_no_fix: int = 0
+    gnss_late: int = 0  # fused behind their validity time (latency above EK3_GPS_DELAY, or at start-up)
     gnss_pos_fused: int = 0
     gnss_pos_rejected: int = 0
     gnss_vel_fused: int = 0
@@ -533,14 +536,14 @@ class Eskf:
         # aiding bookkeeping (sample-time µs)
         self._aided = False
         self._aided_since = 0
-        self._last_gnss_rx = -(10**15)
-        self._last_pos_fuse = -(10**15)
-        self._last_vel_fuse = -(10**15)
-        self._last_hgt_fuse = -(10**15)
+        self._last_gnss_rx = _LONG_AGO_US
+        self._last_pos_fuse = _LONG_AGO_US
+        self._last_vel_fuse = _LONG_AGO_US
+        self._last_hgt_fuse = _LONG_AGO_US
         self._gnss_rej_start: int | None = None
         self._hgt_rej_start: int | None = None
         self._const_pos_hold = (0.0, 0.0)
-        self._last_const_pos = -(10**15)
+        self._last_const_pos = _LONG_AGO_US
         self._vel_ratio = 0.0
         self._pos_ratio = 0.0
         self._hgt_ratio = 0.0
@@ -615,10 +618,10 @@ class Eskf:
         hgt_std = math.sqrt(P[2, 2])
         if not self._yaw_aligned:
             reason = "waiting for compass heading"
-        elif not gnss_pos_ok:
-            reason = "waiting for GNSS"
         elif glitching:
             reason = "GNSS glitching"
+        elif not gnss_pos_ok:
+            reason = "waiting for GNSS"
         elif now - self._aided_since < ARM_MIN_AIDED_US:
             reason = "GNSS settling"
         elif not hgt_ok:
@@ -781,17 +784,18 @@ class Eskf:
             self._aided = True
             self._aided_since = t
             self._last_gnss_rx = self._last_pos_fuse = self._last_vel_fuse = g.t_us
-        else:
-            p[2] = 0.0
         b = self._last_baro
-        if int(prm.hgt_source) == HGT_SOURCE_GPS and gnss_ok:
-            assert g is not None
-            var_pos_d = _noise_sigma(g.v_acc_m, GNSS_HGT_NOISE_RATIO * prm.pos_ne_noise) ** 2
-            self._last_hgt_fuse = g.t_us
-        elif int(prm.hgt_source) == HGT_SOURCE_BARO and b is not None and t - b.t_us <= HGT_TIMEOUT_US:
+        baro_ok = b is not None and t - b.t_us <= HGT_TIMEOUT_US
+        if int(prm.hgt_source) == HGT_SOURCE_BARO and baro_ok:
+            assert b is not None
             p[2] = -b.alt_m
             var_pos_d = prm.alt_noise**2
             self._last_hgt_fuse = b.t_us
+        elif gnss_ok:  # GPS height source, or no baro yet: start from the GNSS height
+            assert g is not None
+            var_pos_d = _noise_sigma(g.v_acc_m, GNSS_HGT_NOISE_RATIO * prm.pos_ne_noise) ** 2
+            if int(prm.hgt_source) == HGT_SOURCE_GPS:
+                self._last_hgt_fuse = g.t_us
         else:
             p[2] = 0.0
         self._p, self._v = (p[0], p[1], p[2]), (v[0], v[1], v[2])
@@ -1030,7 +1034,10 @@ class Eskf:
             c.gnss_no_fix += 1
             return
         self._last_gnss_rx = s.t_us
-        late = (t - s.t_us) * 1e-6  # s behind the horizon (one IMU period at most, normally)
+        late_us = t - s.t_us  # behind the horizon: one IMU period at most when the buffer covers the latency
+        if late_us > IMU_DT_MAX_US:
+            c.gnss_late += 1
+        late = late_us * 1e-6
         v = self._v
         zp = (s.pos_ned_m[0] + v[0] * late, s.pos_ned_m[1] + v[1] * late, s.pos_ned_m[2] + v[2] * late)
         zv = s.vel_ned_m_s

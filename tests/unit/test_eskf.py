@@ -415,10 +415,12 @@ def test_arm_ready_within_5_s_with_rtk_gnss() -> None:
 
 
 def test_nees_of_position_and_velocity_is_chi_square_consistent() -> None:
-    """Average NEES over Monte Carlo runs lies within the two-sided 99 % χ² interval."""
+    """Average NEES over Monte Carlo runs lies within the two-sided 99 % χ² interval, including a
+    3 s GNSS outage (dead reckoning on the IMU with baro and compass only)."""
     runs, rate_hz, duration_s = 20, 200, 24.0
     truth = moving_truth(rate_hz, duration_s)
-    sensors = Sensors(gyro_bias_rw=4e-5, accel_bias_rw=2e-3, gnss_latency_s=(0.10, 0.19))
+    sensors = Sensors(gyro_bias_rw=4e-5, accel_bias_rw=2e-3, gnss_latency_s=(0.10, 0.19),
+                      gnss_outages=((15.0, 18.0),))
     params = matched_params(sensors, cov_div=2)
     times = np.arange(8.0, duration_s + 1e-9, 0.5)
     nees = np.zeros((runs, len(times)))
@@ -457,9 +459,9 @@ def test_biases_converge_on_still_vehicle() -> None:
     fs = run.est.filter_state()
     sig = np.sqrt(np.diag(run.est.covariance()))
     err_g = np.array(fs.gyro_bias_rad_s) - bg
-    assert np.all(np.abs(err_g) < 1.0e-3), err_g
+    assert np.all(np.abs(err_g) < 5e-4), err_g  # from errors of up to 1e-2 rad/s
     assert np.all(np.abs(err_g) < 4 * sig[9:12])
-    assert abs(fs.accel_bias_m_s2[2] - ba[2]) < 0.02
+    assert abs(fs.accel_bias_m_s2[2] - ba[2]) < 0.01
 
 
 def test_biases_converge_in_flight() -> None:
@@ -471,14 +473,15 @@ def test_biases_converge_in_flight() -> None:
     fs = run.est.filter_state()
     err_g = np.array(fs.gyro_bias_rad_s) - bg
     err_a = np.array(fs.accel_bias_m_s2) - ba
-    assert np.all(np.abs(err_g) < 1.0e-3), err_g
-    assert np.all(np.abs(err_a) < 0.03), err_a
+    assert np.all(np.abs(err_g) < 5e-4), err_g
+    assert np.all(np.abs(err_a) < 0.015), err_a  # from errors of up to 0.2 m/s²
     _, _, att_err = filter_errors(run)
-    assert att_err < 0.01
+    assert att_err < 0.006
 
 
-def _cruise_position_bias(stamp_on_arrival: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Mean (output, filter) horizontal position error over 10-20 s of a 5 m/s cruise, m."""
+def _cruise_position_bias(stamp_on_arrival: bool, delay_ms: int = 200) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean (output, filter) horizontal position error over 10-20 s of a 5 m/s cruise (m), and the
+    number of GNSS samples fused behind their validity time."""
     truth = cruise_truth(20.0)
     sensors = Sensors(gnss_pos_std_m=0.05, gnss_vel_std_m_s=0.02, gnss_latency_s=(0.15, 0.15),
                       gnss_stamp_on_arrival=stamp_on_arrival)
@@ -492,17 +495,26 @@ def _cruise_position_bias(stamp_on_arrival: bool) -> tuple[np.ndarray, np.ndarra
             fs = est.filter_state()
             filt_err.append(np.array(fs.pos_ned_m[:2]) - truth.pos[truth.index(fs.t_us), :2])
 
-    simulate(truth, sensors, matched_params(sensors), seed=5, on_tick=hook, every_s=0.05)
-    return np.mean(out_err, axis=0), np.mean(filt_err, axis=0)
+    run = simulate(truth, sensors, matched_params(sensors, gps_delay_ms=delay_ms), seed=5, on_tick=hook,
+                   every_s=0.05)
+    return np.mean(out_err, axis=0), np.mean(filt_err, axis=0), run.est.counters.gnss_late
 
 
 def test_delayed_gnss_is_fused_at_its_validity_time() -> None:
     """Fused at its own time, 150 ms old GNSS leaves no lag; stamped as current it lags by v·0.15 s."""
-    out_ok, filt_ok = _cruise_position_bias(stamp_on_arrival=False)
+    out_ok, filt_ok, late = _cruise_position_bias(stamp_on_arrival=False)
     assert np.linalg.norm(out_ok) < 0.05 and np.linalg.norm(filt_ok) < 0.05
-    out_bad, _ = _cruise_position_bias(stamp_on_arrival=True)
+    assert late <= 2  # only the samples queued while the filter starts; the rest met the horizon
+    out_bad, _, _ = _cruise_position_bias(stamp_on_arrival=True)
     lag = np.array((5.0, 2.0)) * 0.15  # m, velocity × latency
     assert np.dot(out_bad, -lag) / np.dot(lag, lag) > 0.6  # most of the lag shows up as a bias
+
+
+def test_gnss_later_than_the_horizon_is_fused_late_and_counted() -> None:
+    """EK3_GPS_DELAY shorter than the latency: samples are fused at the horizon, advanced by v·lateness."""
+    out_err, _, late = _cruise_position_bias(stamp_on_arrival=False, delay_ms=50)
+    assert late > 150  # ~190 samples in 19 s
+    assert np.linalg.norm(out_err) < 0.1
 
 
 def test_gnss_glitch_is_gated_out() -> None:
@@ -616,6 +628,25 @@ def test_yaw_aligns_on_first_compass_sample_when_none_at_start() -> None:
     assert run.est.health().arm_ready
     _, _, att_err = filter_errors(run)
     assert att_err < 0.02
+
+
+def test_no_gnss_at_boot_is_constant_position_mode_until_gnss_arrives() -> None:
+    truth = cruise_truth(7.0)
+    sensors = Sensors(gnss_outages=((0.0, 3.0),))
+    seen: dict[float, tuple[int, str, int]] = {}
+
+    def hook(t_s: float, est: Eskf, state: VehicleState) -> None:
+        h = est.health()
+        seen[round(t_s, 1)] = (h.flags, h.reason, est.counters.gnss_resets)
+
+    run = simulate(truth, sensors, EkfParams(mag_declination=DECLINATION_RAD), seed=9, on_tick=hook)
+    flags, reason, resets = seen[2.5]
+    assert flags & EKF_CONST_POS_MODE and not flags & EKF_POS_HORIZ_ABS
+    assert reason == "waiting for GNSS" and resets == 0
+    flags, reason, resets = seen[6.5]
+    assert flags & EKF_POS_HORIZ_ABS and not flags & EKF_CONST_POS_MODE and resets == 1
+    pos_err, vel_err, _ = filter_errors(run)
+    assert np.linalg.norm(pos_err) < 1.0 and np.linalg.norm(vel_err) < 0.3
 
 
 def test_parameters_are_read_live() -> None:
