@@ -73,6 +73,7 @@ class SimHal:
         self._rx = bytearray()
         self.tx = bytearray()
         self._last_imu_us = 0
+        self._last_imu_vel: tuple[float, float, float] | None = None
         self._battery: BatterySample | None = None
         # The articulated arm (sitl/arm_sim.py) plugs in here: ``joints.read_joints(t_us)``
         # gives its servo feedback; ``servo_sinks`` receive every servo write.
@@ -88,12 +89,26 @@ class SimHal:
 
     # sensors
     def read_imu(self) -> ImuSample | None:
+        """An IMU sample covering the interval since the previous read.
+
+        The accelerometer reports the mean specific force over the interval (the change
+        of velocity over it, as a real IMU's delta-velocity integration does), not the
+        acceleration of the last 1 ms physics step: a ground-contact impulse lasting one
+        step would otherwise be missed or counted 2.5 times.
+        """
         if self.sensors is None:
             return None
         now = self.physics.t_us
         dt = now - self._last_imu_us
+        truth = self.physics.truth()
+        v = truth.vel_ned_m_s
+        if dt > 0 and self._last_imu_vel is not None:
+            inv = 1e6 / dt
+            v0 = self._last_imu_vel
+            truth = truth._replace(accel_ned_m_s2=((v[0] - v0[0]) * inv, (v[1] - v0[1]) * inv, (v[2] - v0[2]) * inv))
         self._last_imu_us = now
-        return self.sensors.imu(self.physics.truth(), dt if dt > 0 else 2500)
+        self._last_imu_vel = v
+        return self.sensors.imu(truth, dt if dt > 0 else 2500)
 
     def read_gnss(self) -> GnssSample | None:
         return None if self.sensors is None else self.sensors.pop_gnss()
