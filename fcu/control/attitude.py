@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fcu.geometry import quat_conj, quat_mul, quat_normalize, quat_rotate, quat_to_rotvec
+from fcu.geometry import quat_rotate, quat_to_rotvec
 from fcu.messages import AttitudeSetpoint, Quat, RateSetpoint, VehicleState
 from fcu.params import param
 
@@ -64,28 +64,46 @@ def sqrt_controller(err: float, p: float, accel_max: float, dt: float) -> float:
     return out
 
 
-def _reduced_attitude(q: Quat, q_d: Quat, yaw_weight: float) -> Quat:
-    """Desired attitude with its yaw part scaled by yaw_weight (0..1) relative to the tilt part."""
+def attitude_error(q: Quat, q_d: Quat, yaw_weight: float) -> tuple[Quat, Quat]:
+    """Body-frame attitude error with the yaw part scaled by yaw_weight (0..1); also the full error.
+
+    The full error is q_e = q⁻¹ ⊗ q_d. Its tilt part is the shortest rotation taking the
+    body z axis to the desired one, z_d expressed in the body frame being q_e's own z
+    axis: q_tilt = normalise(1 + z_d·e_z, e_z × z_d). What remains, q_tilt⁻¹ ⊗ q_e, is a
+    rotation about z (the yaw error), of which the fraction yaw_weight is kept. Working
+    in the body frame needs two quaternion products instead of the five of the
+    world-frame construction (PX4's AttitudeControl does the same split in the world frame).
+    """
     w, x, y, z = q
-    zb = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-    w, x, y, z = q_d
-    zd = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-    # Shortest rotation (world frame) taking zb to zd.
-    c = zb[0] * zd[0] + zb[1] * zd[1] + zb[2] * zd[2]
-    ax = (zb[1] * zd[2] - zb[2] * zd[1], zb[2] * zd[0] - zb[0] * zd[2], zb[0] * zd[1] - zb[1] * zd[0])
-    if c > -0.9999:
-        q_tilt = quat_normalize((1.0 + c, ax[0], ax[1], ax[2]))
-    else:  # opposite axes: any perpendicular axis will do
-        q_tilt = (0.0, 1.0, 0.0, 0.0)
-    q_red = quat_mul(q_tilt, q)
-    q_mix = quat_mul(quat_conj(q_red), q_d)  # remaining rotation: yaw about the body z axis
-    mw, mz = q_mix[0], q_mix[3]
+    dw, dx, dy, dz = q_d
+    # q_e = conj(q) ⊗ q_d
+    ew = w * dw + x * dx + y * dy + z * dz
+    ex = w * dx - x * dw - y * dz + z * dy
+    ey = w * dy + x * dz - y * dw - z * dx
+    ez = w * dz - x * dy + y * dx - z * dw
+    if ew < 0.0:
+        ew, ex, ey, ez = -ew, -ex, -ey, -ez
+    q_e = (ew, ex, ey, ez)
+    if yaw_weight >= 1.0:
+        return q_e, q_e
+    # desired z axis in the body frame
+    zx = 2.0 * (ex * ez + ew * ey)
+    zy = 2.0 * (ey * ez - ew * ex)
+    zz = 1.0 - 2.0 * (ex * ex + ey * ey)
+    if zz > -0.9999:
+        a, b, c = 1.0 + zz, -zy, zx
+        n = math.sqrt(a * a + b * b + c * c)
+        a, b, c = a / n, b / n, c / n
+    else:  # thrust axes opposite: any perpendicular axis will do
+        a, b, c = 0.0, 1.0, 0.0
+    # q_mix = conj(q_tilt) ⊗ q_e has only w and z parts; keep yaw_weight of its angle
+    mw = a * ew + b * ex + c * ey
+    mz = a * ez - b * ey + c * ex
     if mw < 0.0:
         mw, mz = -mw, -mz
-    mw = max(-1.0, min(1.0, mw))
-    mz = max(-1.0, min(1.0, mz))
     half = math.atan2(mz, mw) * yaw_weight
-    return quat_mul(q_red, (math.cos(half), 0.0, 0.0, math.sin(half)))
+    cs, sn = math.cos(half), math.sin(half)
+    return (a * cs, b * cs + c * sn, c * cs - b * sn, a * sn), q_e
 
 
 def attitude_step(p: AttitudeParams, sp: AttitudeSetpoint, est: VehicleState, dt: float) -> RateSetpoint:
@@ -93,10 +111,9 @@ def attitude_step(p: AttitudeParams, sp: AttitudeSetpoint, est: VehicleState, dt
     q = est.att_q
     p_rp = max(p.ang_rll_p, p.ang_pit_p, 1e-6)
     yaw_w = max(0.0, min(1.0, p.ang_yaw_p / p_rp))
-    q_target = _reduced_attitude(q, sp.q_d, yaw_w) if yaw_w < 1.0 else sp.q_d
-    q_err = quat_mul(quat_conj(q), q_target)
+    q_err, q_full_err = attitude_error(q, sp.q_d, yaw_w)
     ex, ey, ez = quat_to_rotvec(q_err)
-    if yaw_w > 0.0:
+    if 0.0 < yaw_w < 1.0:
         ez /= yaw_w  # the yaw error handed to the yaw gain is the full one
         ez = max(-math.pi, min(math.pi, ez))
     rx = sqrt_controller(ex, p.ang_rll_p, p.accel_r_max * CDEG_TO_RAD, dt)
@@ -104,7 +121,6 @@ def attitude_step(p: AttitudeParams, sp: AttitudeSetpoint, est: VehicleState, dt
     rz = sqrt_controller(ez, p.ang_yaw_p, p.accel_y_max * CDEG_TO_RAD, dt)
     if p.rate_ff_enab:
         # Feed-forward is expressed in the desired body frame; rotate it into the current one.
-        q_full_err = quat_mul(quat_conj(q), sp.q_d)
         ff = quat_rotate(q_full_err, sp.rate_ff_frd_rad_s)
         rx += ff[0]
         ry += ff[1]
