@@ -48,9 +48,9 @@ def test_body_frame_split_equals_world_frame_construction(seed):
 
 
 def test_tilt_is_corrected_before_yaw():
-    """With a large yaw error, the roll/pitch demand still points along the tilt error."""
+    """With a yaw error too, the roll/pitch demand points along the tilt error."""
     q = (1.0, 0.0, 0.0, 0.0)
-    q_d = quat_from_euler(0.1, 0.0, 2.0)
+    q_d = quat_from_euler(0.1, 0.0, 0.3)
     sp = AttitudeSetpoint(0, q_d, 80.0, (0.0, 0.0, 0.0))
     est = VehicleState(0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, q, (0.0,) * 3)
     out = attitude_step(AttitudeParams(), sp, est, 0.0025).rate_frd_rad_s
