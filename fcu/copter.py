@@ -32,7 +32,6 @@ from fcu.control.mixer import (
     MotorParams,
     mix,
     spool_step,
-    throttle_to_pwm,
 )
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
@@ -317,7 +316,9 @@ class Copter:
         self.saturation = sat
         self.controller.set_saturation(sat)
         self.motor_throttle = throttles
-        pwm = tuple(throttle_to_pwm(mot, u) for u in throttles)
+        lo, span = mot.pwm_min, mot.pwm_max - mot.pwm_min
+        u0, u1, u2, u3 = (0.0 if u < 0.0 else 1.0 if u > 1.0 else u for u in throttles)
+        pwm = (round(lo + span * u0), round(lo + span * u1), round(lo + span * u2), round(lo + span * u3))
         self.motor_pwm = pwm
         self.hal.write_motors(pwm)
 

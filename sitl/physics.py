@@ -113,7 +113,8 @@ class QuadPhysics:
     def set_pwm(self, pwm_us: list[int] | tuple[int, ...]) -> None:
         """Latch the FCU's motor outputs (µs), clamped to the ESC's range."""
         lo, hi = self.af.pwm_min_us, self.af.pwm_max_us
-        self.pwm = [lo if p < lo else hi if p > hi else p for p in pwm_us]
+        p0, p1, p2, p3 = pwm_us
+        self.pwm = (min(max(p0, lo), hi), min(max(p1, lo), hi), min(max(p2, lo), hi), min(max(p3, lo), hi))
 
     def step(self) -> None:
         """Advance the world by one physics step."""
