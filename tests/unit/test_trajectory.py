@@ -10,7 +10,10 @@ from fcu.trajectory import Limits, Trajectory, Waypoint, WpnavParams
 PATH = [(0.0, 0.0, -0.5), (0.0, 0.0, -6.0), (2.0, 2.0, -6.0), (2.0, 4.0, -6.0), (0.0, 7.0, -0.5)]
 
 
-def make(limits=Limits(speed_m_s=1.0, accel_m_s2=2.5), yaws=None):
+DEFAULT_LIMITS = Limits(speed_m_s=1.0, accel_m_s2=2.5)
+
+
+def make(limits=DEFAULT_LIMITS, yaws=None):
     yaws = yaws or [0.0] * len(PATH)
     start = Waypoint(PATH[0], yaws[0], hold_s=1.0)
     wps = [Waypoint(p, y) for p, y in zip(PATH[1:], yaws[1:], strict=True)]
