@@ -65,11 +65,13 @@ class Limits:
 
 @dataclass(frozen=True, slots=True)
 class Waypoint:
-    """A point to pass through (stopping), with the yaw to hold there and a hold time (s)."""
+    """A point to pass through (stopping), with the yaw to hold there, a hold time (s) and an
+    optional speed cap (m/s) for the leg that ends here (a mission's DO_CHANGE_SPEED)."""
 
     pos_ned_m: Vec3
     yaw_rad: float = 0.0
     hold_s: float = 0.0
+    speed_m_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,6 +136,8 @@ class Trajectory:
         for wp in [start, *waypoints]:
             if not all(math.isfinite(c) for c in (*wp.pos_ned_m, wp.yaw_rad, wp.hold_s)) or wp.hold_s < 0:
                 raise ValueError(f"waypoint {wp} has a non-finite coordinate or a negative hold")
+            if wp.speed_m_s is not None and not (math.isfinite(wp.speed_m_s) and wp.speed_m_s > 0.0):
+                raise ValueError(f"waypoint {wp} has a speed that is not a positive number")
         self.t0_us = t0_us
         self.limits = limits
         self._legs: list[_Leg] = []
@@ -146,7 +150,7 @@ class Trajectory:
             dyaw = wrap_pi(wp.yaw_rad - prev.yaw_rad)
             if length > 1e-6:
                 unit = (d[0] / length, d[1] / length, d[2] / length)
-                v_cap = limits.speed_m_s
+                v_cap = limits.speed_m_s if wp.speed_m_s is None else min(limits.speed_m_s, wp.speed_m_s)
                 h = math.hypot(unit[0], unit[1])
                 if h > 1e-9:
                     v_cap = min(v_cap, limits.speed_xy_m_s / h)

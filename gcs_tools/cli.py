@@ -1,8 +1,9 @@
 """The ``quadarm`` command.
 
-    quadarm delivery [--out DIR] [--no-payload] [--seed N] [--speedup X] [--gui]
-        Fly the delivery path in SITL (headless by default) and write plots, the flight
-        log and a short report to DIR.
+    quadarm delivery [--mission FILE] [--out DIR] [--no-payload] [--seed N] [--speedup X] [--gui]
+        Fly a delivery mission file (QGC WPL 110 or .plan; default
+        missions/delivery_path1.waypoints) in SITL, headless by default, and write plots,
+        the flight log and a short report to DIR.
     quadarm paramdoc [--check]
         Regenerate (or check) docs/parameters.md.
 
@@ -18,18 +19,22 @@ from pathlib import Path
 
 
 def _delivery(args: argparse.Namespace) -> int:
+    from gcs_tools.mission import MissionError, load_mission
     from gcs_tools.report import plot_tracking, write_summary
     from sitl.physics import PhysicsConfig
     from sitl.runner import SimConfig, Simulation
-    from sitl.scenarios import DELIVERY_PATH_1, DeliveryConfig, fly_path
+    from sitl.scenarios import DeliveryConfig, fly_mission
 
-    start = DELIVERY_PATH_1[0]
-    cfg = DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=not args.no_payload, seed=args.seed)
-    sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=cfg.payload,
-                                                     gui=args.gui),
-                               seed=args.seed, speedup=args.speedup))
     try:
-        rec, sim = fly_path(cfg, sim)
+        mission = load_mission(args.mission)
+    except MissionError as err:
+        print(f"quadarm: {err}", file=sys.stderr)
+        return 2
+    cfg = DeliveryConfig(((0.0, 0.0, 0.0),), payload=not args.no_payload, seed=args.seed)
+    sim = Simulation(SimConfig(physics=PhysicsConfig(payload=cfg.payload, gui=args.gui), seed=args.seed,
+                               speedup=args.speedup))
+    try:
+        rec, sim = fly_mission(mission, cfg, sim)
     except TimeoutError as err:
         print(f"quadarm: the flight did not complete: {err}", file=sys.stderr)
         return 1
@@ -39,7 +44,7 @@ def _delivery(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rms, mx = rec.rms(), rec.max_abs()
     result = {
-        "mission": "delivery path 1",
+        "mission": str(args.mission),
         "payload": cfg.payload,
         "estimator": sim.fcu.estimator.name,
         "rms_m": {k: round(v, 5) for k, v in rms.items()},
@@ -48,7 +53,7 @@ def _delivery(args: argparse.Namespace) -> int:
         "landed_and_disarmed": not sim.fcu.armed,
         "statustext": [t for _, t in sim.fcu.statustext],
     }
-    images = plot_tracking(rec, out, "Delivery path 1 (SITL)", stem="delivery")
+    images = plot_tracking(rec, out, f"{Path(args.mission).name} (SITL, truth against reference)", stem="delivery")
     log_path = out / "flight_log.csv"
     tmp = log_path.with_name(".flight_log.tmp")
     tmp.write_text(sim.fcu.log.to_text())
@@ -63,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadarm", description="quadarm flight stack tools")
     sub = ap.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("delivery", help="fly the delivery path in SITL and write a report")
+    d.add_argument("--mission", type=Path, default=Path("missions/delivery_path1.waypoints"),
+                   help="mission file, QGC WPL 110 or .plan (default missions/delivery_path1.waypoints)")
     d.add_argument("--out", type=Path, default=Path("out/delivery"), help="output folder (default out/delivery)")
     d.add_argument("--no-payload", action="store_true", help="fly without the arm and package")
     d.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")

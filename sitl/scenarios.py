@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from fcu.copter import Copter
 from fcu.trajectory import Waypoint
+from gcs_tools.mission import LocalMission, LocalWaypoint
 from sitl.physics import PhysicsConfig
 from sitl.runner import SimConfig, Simulation
 
@@ -76,8 +77,31 @@ class DeliveryConfig:
     configure: Callable[[Copter], None] | None = None
 
 
+def path_mission(path: Sequence[Vec3], speed_m_s: float, hold_start_s: float, hold_end_s: float) -> LocalMission:
+    """A mission from path points (x east, y north, z = gear height, m): take off at the first point,
+    hold there, fly the rest, hold at the last point, land. Local NED about the first point."""
+    x0, y0, _ = path[0]
+    wps = [LocalWaypoint((p[1] - y0, p[0] - x0, -p[2]), speed_m_s, 0.0) for p in path]
+    wps[0] = LocalWaypoint(wps[0].pos_ned_m, speed_m_s, hold_start_s)
+    wps[-1] = LocalWaypoint(wps[-1].pos_ned_m, speed_m_s, hold_end_s)
+    n, e, _ = wps[-1].pos_ned_m
+    wps.append(LocalWaypoint((n, e, 0.0), speed_m_s, 0.0))  # NAV_LAND where the path ends
+    return LocalMission((0.0, 0.0, 0.0), max(path[0][2], 0.1), tuple(wps), land=True)
+
+
 def fly_path(cfg: DeliveryConfig, sim: Simulation | None = None) -> tuple[FlightRecord, Simulation]:
     """Take off to the path's first point, fly it, land; returns the record and the simulation."""
+    return fly_mission(path_mission(cfg.path, cfg.speed_m_s, cfg.hold_start_s, cfg.hold_end_s), cfg, sim)
+
+
+def fly_mission(mission: LocalMission, cfg: DeliveryConfig, sim: Simulation | None = None
+                ) -> tuple[FlightRecord, Simulation]:
+    """Fly a checked mission as a ground station would: arm, take off, waypoints, land.
+
+    Home is where the vehicle is armed (as ArduPilot sets it); waypoints are relative to
+    it. The waypoint part (from the first waypoint's start to the last one's hold) is
+    scored. The heading at take-off is held throughout (ArduPilot's WP_YAW_BEHAVIOR 0).
+    """
     start = cfg.path[0]
     if sim is None:
         sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=cfg.payload),
@@ -111,18 +135,25 @@ def fly_path(cfg: DeliveryConfig, sim: Simulation | None = None) -> tuple[Flight
     sim.run_until(lambda: c.health().arm_ready, 60.0)
     rec.events.append((sim.t_us * 1e-6, "arm"))
     c.arm()
-    c.takeoff(max(start[2], 0.1))
+    home = c.est.pos_ned_m
+    c.takeoff(mission.takeoff_alt_m)
     sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 60.0)
-    rec.events.append((sim.t_us * 1e-6, "path"))
-    wps = [Waypoint(path_to_ned(p, rest), 0.0) for p in cfg.path[1:]]
-    wps[-1] = Waypoint(wps[-1].pos_ned_m, 0.0, cfg.hold_end_s)
-    c.fly_waypoints(wps, cfg.speed_m_s, hold_start_s=cfg.hold_start_s)
-    scoring[0] = True
-    sim.run_until(lambda: c.guided.done(sim.t_us), 600.0)
-    scoring[0] = False
-    rec.events.append((sim.t_us * 1e-6, "land"))
-    c.land()
-    sim.run_until(lambda: not c.armed, 120.0)
-    rec.events.append((sim.t_us * 1e-6, "disarmed"))
+    yaw = c.ref.yaw_rad
+    rec.events.append((sim.t_us * 1e-6, "waypoints"))
+    legs = [w for w in mission.waypoints]
+    if mission.land:
+        legs = legs[:-1]  # NAV_LAND: LAND mode from where the vehicle is
+    wps = [Waypoint((home[0] + w.pos_ned_m[0], home[1] + w.pos_ned_m[1], home[2] + w.pos_ned_m[2]), yaw, w.hold_s,
+                    w.speed_m_s) for w in legs]
+    if wps:
+        c.fly_waypoints(wps)
+        scoring[0] = True
+        sim.run_until(lambda: c.guided.done(sim.t_us), 3600.0)
+        scoring[0] = False
+    if mission.land:
+        rec.events.append((sim.t_us * 1e-6, "land"))
+        c.land()
+        sim.run_until(lambda: not c.armed, 600.0)
+        rec.events.append((sim.t_us * 1e-6, "disarmed"))
     sim.observers.remove(observe)
     return rec, sim
