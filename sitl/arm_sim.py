@@ -22,7 +22,7 @@ Joint encoders (``read_joints``)
     4096 counts per turn (2π/4096 = 1.53 mrad = 0.088°), by rounding to the nearest
     count (the noise dithers the quantiser, so the reading is unbiased). Angles are not
     wrapped (extended-position mode: θ2 reaches 190°). Rates are PyBullet's joint rates
-    plus white noise (σ = 1 count), quantised to the Dynamixel velocity unit
+    plus white noise (σ = one unit), quantised to the Dynamixel velocity unit
     0.229 rev/min = 0.0240 rad/s. ``jaw_gap_m`` is the sum of the two jaw travels from
     the centre line (0 closed .. 0.12 m open, the 120 mm "gap" of :mod:`sitl.arm_model`;
     the jaw plates' inner faces are one plate thickness, 10 mm, closer), with 0.1 mm noise
@@ -343,7 +343,7 @@ class ArmSim:
                 ok_left = True
             elif p[3] == right and d < -JAW_NORMAL_MIN_COS:
                 ok_right = True
-        return True
+        return ok_left and ok_right
 
     # -- hooks -------------------------------------------------------------------------
     def on_servos(self, pwm_us: Mapping[int, int]) -> None:
@@ -427,6 +427,16 @@ class ArmSim:
     def holding(self) -> bool:
         """True while the grasp constraint holds the package to the gripper."""
         return self._constraint is not None
+
+    @property
+    def gripper_link(self) -> int:
+        """PyBullet link index of ``arm_gripper`` (its frame is the grasp centre, the paper's K)."""
+        return self._gripper_link
+
+    @property
+    def contact_half_gap_m(self) -> float:
+        """Jaw half-gap at which the jaws touch the package's faces, m (inf without a package)."""
+        return self._contact_half_gap_m
 
     @property
     def gripper_pwm_us(self) -> int:
