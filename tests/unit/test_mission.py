@@ -72,7 +72,7 @@ def test_not_a_mission_file(tmp_path):
         load_mission(tmp_path / "missing.waypoints")
     plan = tmp_path / "x.plan"
     plan.write_text("{not json")
-    with pytest.raises(MissionError, match=".plan"):
+    with pytest.raises(MissionError, match=r"\.plan"):
         load_mission(plan)
 
 

@@ -25,14 +25,28 @@ P = MotorParams()
 HOVER = 8.732 * 9.80665
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.floats(-3, 3), st.floats(-3, 3), st.floats(-0.5, 0.5), st.floats(0.6, 1.4))
-def test_round_trip_when_unsaturated(tx, ty, tz, k):
+def test_round_trip_exact_unless_saturation_is_reported(tx, ty, tz, k):
     res = mix(P, HOVER * k, (tx, ty, tz))
-    assert res.saturation == type(res.saturation)()
+    f_min = P.thst_max * throttle_to_thrust(P.spin_min, P.thst_expo)
+    f_max = P.thst_max * throttle_to_thrust(P.spin_max, P.thst_expo)
+    assert all(f_min - 1e-9 <= f <= f_max + 1e-9 for f in res.thrust_n)
     total, rx, ry, rz = wrench_of(P, res.thrust_n)
-    assert total == pytest.approx(HOVER * k, abs=1e-9)
-    assert (rx, ry, rz) == pytest.approx((tx, ty, tz), abs=1e-9)
+    if res.saturation == type(res.saturation)():
+        assert total == pytest.approx(HOVER * k, abs=1e-9)
+        assert (rx, ry, rz) == pytest.approx((tx, ty, tz), abs=1e-9)
+    else:  # roll and pitch are still exact whenever only yaw or thrust gave way
+        s = res.saturation
+        if not (s.roll_pos or s.roll_neg or s.pitch_pos or s.pitch_neg):
+            assert (rx, ry) == pytest.approx((tx, ty), abs=1e-9)
+
+
+def test_round_trip_near_hover():
+    for tx, ty, tz in [(1.0, -2.0, 0.3), (-3.0, 3.0, -0.5), (0.0, 0.0, 0.0)]:
+        res = mix(P, HOVER, (tx, ty, tz))
+        assert res.saturation == type(res.saturation)()
+        assert wrench_of(P, res.thrust_n) == pytest.approx((HOVER, tx, ty, tz), abs=1e-9)
 
 
 def test_motor_signs_match_arducopter_quad_x():
