@@ -38,7 +38,7 @@ from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
 from fcu.estimation.truth import TruthEstimator
-from fcu.geometry import quat_rotate_inv, quat_to_euler
+from fcu.geometry import quat_rotate, quat_rotate_inv, quat_to_euler
 from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER, Hal
 from fcu.log import FlightLog
 from fcu.messages import (
@@ -350,11 +350,13 @@ class Copter:
         j = self.joints
         if j is None or now - j.t_us > ARM_FEEDBACK_TIMEOUT_US:
             self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+            self.controller.set_external_force((0.0, 0.0, 0.0))
             return
         if self.arm_mgr is None:
             self.arm_mgr = ArmServoManager(self.arm_params, now, j.q_rad)
         cmd, self._arm_cmd = self._arm_cmd, None
-        out = self.arm_mgr.update(self._arm_inputs(now, j), cmd)
+        inputs = self._arm_inputs(now, j)
+        out = self.arm_mgr.update(inputs, cmd)
         self.arm_out = out
         if out.reply is not None and cmd is not None:
             self.arm_replies.append((cmd, out.reply.result))
@@ -364,7 +366,16 @@ class Copter:
         st = out.status
         # The vehicle must cancel the moment the arm puts on it (gravity and reaction).
         m = st.moment_frd_nm
-        self.torque_ff_frd_nm = (-m[0], -m[1], -m[2]) if self.arm_ff_enabled else (0.0, 0.0, 0.0)
+        if self.arm_ff_enabled:
+            self.torque_ff_frd_nm = (-m[0], -m[1], -m[2])
+            # Reaction force beyond the arm's and package's weight (already in the mass the
+            # thrust loop uses), rotated into NED, for the thrust vector.
+            f, g, ma = st.force_frd_n, inputs.g_arm_m_s2, st.mass_kg
+            dyn_frd = (f[0] - ma * g[0], f[1] - ma * g[1], f[2] - ma * g[2])
+            self.controller.set_external_force(quat_rotate(self.est.att_q, dyn_frd))
+        else:
+            self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+            self.controller.set_external_force((0.0, 0.0, 0.0))
         pwm = out.servo.pwm_us
         self.hal.write_servos({SERVO_ARM_J1: pwm[0], SERVO_ARM_J1 + 1: pwm[1], SERVO_ARM_J1 + 2: pwm[2],
                                SERVO_ARM_J1 + 3: pwm[3]})

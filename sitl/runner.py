@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from fcu.copter import MAIN_RATE_HZ, Copter
+from sitl.arm_sim import ArmSim, PackageConfig
 from sitl.frame_params import frame_defaults
 from sitl.hal_sim import SimHal
 from sitl.physics import PhysicsConfig, QuadPhysics
@@ -31,6 +32,7 @@ class SimConfig:
     seed: int = 1
     speedup: float | None = None
     battery_rate_hz: int = 10
+    package: PackageConfig | None = None  # with the articulated arm: where the package starts (None: no package)
 
 
 class Simulation:
@@ -51,9 +53,7 @@ class Simulation:
         self.hal = SimHal(self.physics, self.suite, storage)
         self.arm_sim = None
         if cfg.physics.arm:
-            from sitl.arm_sim import ArmSim
-
-            self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed)
+            self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed, package=cfg.package)
         if copter_factory is not None:
             self.fcu = copter_factory(self.hal)
         else:

@@ -77,6 +77,24 @@ class DeliveryConfig:
     configure: Callable[[Copter], None] | None = None
 
 
+def configure_estimator(sim: Simulation, estimator: str, gnss_profile: str) -> None:
+    """Select the estimator and set what a user sets for the receiver fitted.
+
+    That is the magnetic declination (ArduPilot: COMPASS_AUTODEC from the world magnetic
+    model) and, with an RTK-grade receiver, GNSS as the height source.
+    """
+    c = sim.fcu
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator {estimator!r} is not one of {', '.join(ESTIMATORS)}")
+    if sim.suite is None and estimator != "truth":
+        raise ValueError("a flight without sensor models can only fly on the truth estimator")
+    c.params.set("AHRS_EKF_TYPE", ESTIMATORS[estimator])
+    if estimator == "eskf":
+        c.params.set("COMPASS_DEC", math.radians(sim.suite.config.mag.declination))
+        if gnss_profile == "rtk":
+            c.params.set("EK3_SRC1_POSZ", 3)
+
+
 def path_mission(path: Sequence[Vec3], speed_m_s: float, hold_start_s: float, hold_end_s: float) -> LocalMission:
     """A mission from path points (x east, y north, z = gear height, m): take off at the first point,
     hold there, fly the rest, hold at the last point, land. Local NED about the first point."""
@@ -119,17 +137,7 @@ def fly_mission(mission: LocalMission, cfg: DeliveryConfig, sim: Simulation | No
         rec.scored.append(scoring[0])
 
     sim.observers.append(observe)
-    if cfg.estimator not in ESTIMATORS:
-        raise ValueError(f"estimator {cfg.estimator!r} is not one of {', '.join(ESTIMATORS)}")
-    if not cfg.sensors and cfg.estimator != "truth":
-        raise ValueError("a flight without sensor models can only fly on the truth estimator")
-    c.params.set("AHRS_EKF_TYPE", ESTIMATORS[cfg.estimator])
-    if cfg.estimator == "eskf" and cfg.sensors:
-        # What a user sets for the receiver: the declination (ArduPilot: COMPASS_AUTODEC from
-        # the world magnetic model), and GNSS height when the receiver is RTK-grade.
-        c.params.set("COMPASS_DEC", math.radians(sim.suite.config.mag.declination))
-        if cfg.gnss_profile == "rtk":
-            c.params.set("EK3_SRC1_POSZ", 3)
+    configure_estimator(sim, cfg.estimator, cfg.gnss_profile)
     if cfg.configure is not None:
         cfg.configure(c)
     sim.run_until(lambda: c.health().arm_ready, 60.0)

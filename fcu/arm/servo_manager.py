@@ -68,6 +68,7 @@ from fcu.params import param
 US_PER_S = 1_000_000
 DEG = math.pi / 180.0
 
+INTEG_DT_MAX_S = 0.05  # longest step the joint integrators take (a late tick must not kick them)
 PWM_CENTER_US = 1500
 PWM_HALF_RANGE_US = 400
 PWM_MIN_US = PWM_CENTER_US - PWM_HALF_RANGE_US
@@ -161,6 +162,14 @@ class ArmParams:
     )
     kd: float = param(
         "ARM_KD", 20.0, "1/s", 0.0, 500.0, "Rate gain, corrective acceleration per rad/s of error (scaled by inertia)."
+    )
+    ki: float = param(
+        "ARM_KI", 300.0, "1/s³", 0.0, 1500.0,
+        "Integral gain, corrective acceleration per rad·s of error (scaled by inertia): holds the pose against "
+        "model errors such as a package grasped off-centre. Stable below ARM_KP·ARM_KD.",
+    )
+    imax: float = param(
+        "ARM_IMAX", 200.0, "rad/s²", 0.0, 1000.0, "Largest corrective acceleration the integrator may add."
     )
     j1_tau_max: float = param(
         "ARM_J1_TAU_MAX", DEFAULT_TAU_MAX_NM[0], "N.m", 0.1, 200.0, "Base yaw servo torque at full PWM."
@@ -494,6 +503,8 @@ class ArmState:
     err_since_us: int | None = None
     open_loop_t0_us: int | None = None
     open_loop_tau_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    integ: JointAngles = (0.0, 0.0, 0.0, 0.0)  # integral action, corrective acceleration rad/s²
+    last_us: int | None = None
 
 
 NEUTRAL_PWM = (PWM_CENTER_US,) * 4
@@ -579,15 +590,16 @@ def _control(
     inp: ArmInputs,
     params: ArmParams,
     model: dyn.ArmInertia,
+    integ: JointAngles = (0.0, 0.0, 0.0, 0.0),
 ) -> list[float]:
-    """Closed-loop torques θ1..θ4 (N·m) for ARM_CTRL 0 or 1."""
+    """Closed-loop torques θ1..θ4 (N·m) for ARM_CTRL 0 or 1; ``integ`` is the integral action (rad/s²)."""
     k = dyn.coefficients(model, inp.payload_kg)
     qp = (q[1], q[2], q[3])
     qdp = (qd[1], qd[2], qd[3])
     g_plane = dyn.gravity_in_arm_plane(q[0], inp.g_arm_m_s2)
     m = dyn.mass_matrix_k(k, qp)
     g = dyn.gravity_vector_k(k, qp, g_plane)
-    u = [params.kp * (q_ref[i] - q[i]) + params.kd * (qd_ref[i] - qd[i]) for i in range(4)]
+    u = [params.kp * (q_ref[i] - q[i]) + params.kd * (qd_ref[i] - qd[i]) + integ[i] for i in range(4)]
     i_yaw = dyn.yaw_inertia(q, model, inp.payload_kg)
     g_yaw = dyn.yaw_gravity_torque(q, inp.payload_kg, model, inp.g_arm_m_s2)
     if params.ctrl == CTRL_PD_GRAVITY:
@@ -732,7 +744,13 @@ def arm_step(
     q_ref, qd_ref, qdd_ref = ref
     tau = [0.0, 0.0, 0.0, 0.0]
     if st.mode is not ArmMode.FAULT:
-        tau = _control(inp.q_rad, inp.qd_rad_s, q_ref, qd_ref, qdd_ref, inp, params, model)
+        # Integral action on the joint error (dt from the sample clock, clamped), frozen in FAULT.
+        dt = 0.0 if st.last_us is None else min(max((t - st.last_us) / US_PER_S, 0.0), INTEG_DT_MAX_S)
+        lim = params.imax
+        integ = tuple(min(lim, max(-lim, st.integ[i] + params.ki * (q_ref[i] - inp.q_rad[i]) * dt))
+                      for i in range(4))
+        st = replace(st, integ=integ, last_us=t)  # type: ignore[arg-type]
+        tau = _control(inp.q_rad, inp.qd_rad_s, q_ref, qd_ref, qdd_ref, inp, params, model, st.integ)
         if st.open_loop_t0_us is not None:
             # paper's open-loop series on θ2..θ4 (θ1 stays closed-loop); no tracking check
             t_ol = (t - st.open_loop_t0_us) / US_PER_S

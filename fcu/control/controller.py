@@ -55,6 +55,10 @@ class FlightController(Protocol):
         """Mass carried beyond VEH_MASS (the package in the gripper), kg; used from the next step."""
         ...
 
+    def set_external_force(self, force_ned_n: Vec3) -> None:
+        """A known force on the vehicle beyond gravity and thrust (the arm's reaction, N, NED), to feed forward."""
+        ...
+
     def relax_attitude(self) -> None:
         """Clear the integrators that act through attitude (rate loop, horizontal velocity) and keep
         the vertical one: used while touching down, so that nothing winds up against the ground."""
@@ -74,13 +78,17 @@ class PidCascade:
         self._rate_state = RATE_RESET
         self._sat = NO_SATURATION
         self._payload_kg = 0.0
+        self._force_ned_n: Vec3 = (0.0, 0.0, 0.0)
 
     def set_payload_mass(self, mass_kg: float) -> None:
         self._payload_kg = mass_kg
 
+    def set_external_force(self, force_ned_n: Vec3) -> None:
+        self._force_ned_n = force_ned_n
+
     def position(self, ref: TrajectorySetpoint, est: VehicleState, dt: float) -> AttitudeSetpoint:
         sp, self._pos_state = position_step(self.pos_params, self._pos_state, ref, est, self._sat, dt,
-                                            self._payload_kg)
+                                            self._payload_kg, self._force_ned_n)
         return sp
 
     def attitude(self, sp: AttitudeSetpoint, est: VehicleState, dt: float) -> RateSetpoint:

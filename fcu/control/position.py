@@ -83,10 +83,13 @@ def position_step(
     sat: MixerSaturation,
     dt: float,
     extra_mass_kg: float = 0.0,
+    ext_force_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> tuple[AttitudeSetpoint, PosState]:
     """One position/velocity update; returns the attitude setpoint and the new loop state.
 
     extra_mass_kg: mass carried beyond VEH_MASS (a package in the gripper), kg.
+    ext_force_ned_n: a known external force (the arm's reaction), N, NED; the thrust
+    vector is changed so that it and the thrust together give the demanded acceleration.
     """
     pn, pe, pd = est.pos_ned_m
     vn, ve, vd = est.vel_ned_m_s
@@ -119,7 +122,13 @@ def position_step(
         sn = sn._replace(integ=s.vn.integ)
         se = se._replace(integ=s.ve.integ)
 
-    att = thrust_vector_to_attitude(p.mass + extra_mass_kg, (an, ae, ad), ref, est, tilt_max, p.ff_lead)
+    m = p.mass + extra_mass_kg
+    fe = ext_force_ned_n
+    if fe[0] or fe[1] or fe[2]:
+        an -= fe[0] / m
+        ae -= fe[1] / m
+        ad -= fe[2] / m
+    att = thrust_vector_to_attitude(m, (an, ae, ad), ref, est, tilt_max, p.ff_lead)
     return att, PosState(sn, se, sd)
 
 

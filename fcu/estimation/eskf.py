@@ -54,6 +54,7 @@ Pure: no clock reads and no I/O; every timeout uses sample timestamps (µs).
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass
 
@@ -160,6 +161,8 @@ MAX_VARIANCES = np.array(
 )  # m², (m/s)², rad², (rad/s)², (m/s²)²
 MIN_VARIANCE = 1e-14  # floor on every diagonal element, state units²
 MIN_EIGENVALUE = 1e-14  # eigenvalue floor when P has to be repaired
+_MAX_VARIANCES_LIST: list[float] = MAX_VARIANCES.tolist()  # for the per-update range test in floats
+_MIN_VARIANCES_LIST: list[float] = [MIN_VARIANCE] * N_STATES
 
 # Arming thresholds (σ from P)
 ARM_MAX_POS_STD_M = 1.0
@@ -199,6 +202,12 @@ _F_IDX = np.array(
 # Flat indices of the process-noise entries: diagonal (15), then position-velocity cross terms (6).
 _Q_IDX = np.array([_flat(i, i) for i in range(N_STATES)]
                   + [_flat(i, i + 3) for i in range(3)] + [_flat(i + 3, i) for i in range(3)])
+# Flat indices of the off-diagonal entries of the reset Jacobian G = I - [½δθ]× (attitude block),
+# in the order _inject lists them.
+_G_IDX = np.array([_flat(6, 7), _flat(6, 8), _flat(7, 6), _flat(7, 8), _flat(8, 6), _flat(8, 7)])
+_ATT = slice(IDX_ATT, IDX_ATT + 3)
+_NE = slice(0, 2)
+_lt = operator.lt
 
 
 # --------------------------------------------------------------------------------------
@@ -412,39 +421,60 @@ def error_transition(q0: Quat, q1: Quat, dv_ned: Vec3 | list[float], T: float) -
     velocity change over it, m/s (Σ R·(f - b_a)·dt, gravity excluded). Blocks (R0 = R(q0),
     ΔR = R(q0)ᵀR(q1)): F_pv = I·T, F_vθ = -[Δv]× R0, F_pθ = ½T·F_vθ, F_vg = -½T·F_vθ,
     F_pg = -⅙T²·F_vθ, F_va = -T·(R0+R1)/2, F_pa = -T²·(2R0+R1)/6, F_θθ = ΔRᵀ, F_θg = -T·(I - ½[Δθ]×)
-    (Δθ the body rotation over the interval).
-    F is assembled from floats in one indexed store (numpy call overhead dominates in CPython).
+    (Δθ the body rotation over the interval). Everything else is the identity.
     """
-    r = quat_to_dcm(q0)
-    dr = quat_to_dcm(quat_mul(quat_conj(q0), q1))
+    F = _EYE15.copy()
+    F.reshape(-1)[_F_IDX] = _transition_values(q0, q1, dv_ned, T)
+    return F
+
+
+def _transition_values(q0: Quat, q1: Quat, dv_ned: Vec3 | list[float], T: float) -> list[float]:
+    """The 75 non-identity entries of :func:`error_transition`'s F, in the order of ``_F_IDX``.
+
+    Unrolled float arithmetic: it runs at 100 Hz and, in CPython, one list of scalar
+    expressions costs a third of the same values built with comprehensions and helper calls
+    (numpy is slower still at this size). The rotation matrices are those of
+    :func:`fcu.geometry.quat_to_dcm`, written out.
+    """
+    w, x, y, z = q0  # R0 = R(q0)
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    w, x, y, z = q1  # R1 = R(q1)
+    a00, a01, a02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    a10, a11, a12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    a20, a21, a22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    w, x, y, z = quat_mul(quat_conj(q0), q1)  # body rotation over the interval; ΔR = R(q0* ⊗ q1)
     dvx, dvy, dvz = dv_ned
     # F_vθ[:, j] = -(Δv × R0[:, j])
-    fvt = [
-        dvz * r[1][0] - dvy * r[2][0], dvz * r[1][1] - dvy * r[2][1], dvz * r[1][2] - dvy * r[2][2],
-        dvx * r[2][0] - dvz * r[0][0], dvx * r[2][1] - dvz * r[0][1], dvx * r[2][2] - dvz * r[0][2],
-        dvy * r[0][0] - dvx * r[1][0], dvy * r[0][1] - dvx * r[1][1], dvy * r[0][2] - dvx * r[1][2],
-    ]
+    f0, f1, f2 = dvz * r10 - dvy * r20, dvz * r11 - dvy * r21, dvz * r12 - dvy * r22
+    f3, f4, f5 = dvx * r20 - dvz * r00, dvx * r21 - dvz * r01, dvx * r22 - dvz * r02
+    f6, f7, f8 = dvy * r00 - dvx * r10, dvy * r01 - dvx * r11, dvy * r02 - dvx * r12
     hT = 0.5 * T
-    r1 = quat_to_dcm(q1)
-    r0 = [*r[0], *r[1], *r[2]]
-    ra = [*r1[0], *r1[1], *r1[2]]
-    vals = [T, T, T, -T, -T, -T]
-    vals += [x * hT for x in fvt]
-    vals += fvt
-    vals += [-x * hT * T / 3.0 for x in fvt]
-    vals += [-x * hT for x in fvt]
-    # attitude varies ~linearly over T: ∫R dt ≈ T(R0+R1)/2, ∫(T-t)R dt ≈ T²(2R0+R1)/6
-    vals += [-(2.0 * a + b) * T * T / 6.0 for a, b in zip(r0, ra, strict=True)]
-    vals += [-(a + b) * hT for a, b in zip(r0, ra, strict=True)]
-    vals += [dr[0][0], dr[1][0], dr[2][0], dr[0][1], dr[1][1], dr[2][1], dr[0][2], dr[1][2], dr[2][2]]
-    # F_θg off-diagonal: ½T·[Δθ]× with Δθ ≈ 2·vec(q0* ⊗ q1), the body rotation over the interval
-    dq = quat_mul(quat_conj(q0), q1)
-    s = T if dq[0] >= 0.0 else -T  # T·½·2, sign-fixed to the short rotation
-    ax, ay, az = dq[1] * s, dq[2] * s, dq[3] * s
-    vals += [-az, ay, az, -ax, -ay, ax]
-    F = _EYE15.copy()
-    F.flat[_F_IDX] = vals
-    return F
+    # F_θg off-diagonal: ½T·[Δθ]× with Δθ ≈ 2·vec(q0* ⊗ q1), sign-fixed to the short rotation
+    s = T if w >= 0.0 else -T
+    ax, ay, az = x * s, y * s, z * s
+    return [
+        T, T, T, -T, -T, -T,  # F_pv, F_θg diagonals
+        f0 * hT, f1 * hT, f2 * hT, f3 * hT, f4 * hT, f5 * hT, f6 * hT, f7 * hT, f8 * hT,  # F_pθ
+        f0, f1, f2, f3, f4, f5, f6, f7, f8,  # F_vθ
+        -f0 * hT * T / 3.0, -f1 * hT * T / 3.0, -f2 * hT * T / 3.0,  # F_pg
+        -f3 * hT * T / 3.0, -f4 * hT * T / 3.0, -f5 * hT * T / 3.0,
+        -f6 * hT * T / 3.0, -f7 * hT * T / 3.0, -f8 * hT * T / 3.0,
+        -f0 * hT, -f1 * hT, -f2 * hT, -f3 * hT, -f4 * hT, -f5 * hT, -f6 * hT, -f7 * hT, -f8 * hT,  # F_vg
+        # attitude varies ~linearly over T: ∫R dt ≈ T(R0+R1)/2, ∫(T-t)R dt ≈ T²(2R0+R1)/6
+        -(2.0 * r00 + a00) * T * T / 6.0, -(2.0 * r01 + a01) * T * T / 6.0, -(2.0 * r02 + a02) * T * T / 6.0,
+        -(2.0 * r10 + a10) * T * T / 6.0, -(2.0 * r11 + a11) * T * T / 6.0, -(2.0 * r12 + a12) * T * T / 6.0,
+        -(2.0 * r20 + a20) * T * T / 6.0, -(2.0 * r21 + a21) * T * T / 6.0, -(2.0 * r22 + a22) * T * T / 6.0,
+        -(r00 + a00) * hT, -(r01 + a01) * hT, -(r02 + a02) * hT,  # F_va
+        -(r10 + a10) * hT, -(r11 + a11) * hT, -(r12 + a12) * hT,
+        -(r20 + a20) * hT, -(r21 + a21) * hT, -(r22 + a22) * hT,
+        # F_θθ = ΔRᵀ
+        1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+        2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x),
+        2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y),
+        -az, ay, az, -ax, -ay, ax,  # F_θg off-diagonal
+    ]
 
 
 def _noise_sigma(reported: float, floor: float) -> float:
@@ -452,6 +482,13 @@ def _noise_sigma(reported: float, floor: float) -> float:
     if math.isfinite(reported) and reported > floor:
         return reported
     return floor
+
+
+def _state_index(idx: list[int]) -> slice | np.ndarray:
+    """A list of state indices as a slice when contiguous (a view, no copy), else an index array."""
+    if idx == list(range(idx[0], idx[0] + len(idx))):
+        return slice(idx[0], idx[0] + len(idx))
+    return np.array(idx)
 
 
 def _heading_jacobian_body(q: Quat, m_ned: Vec3, declination: float) -> np.ndarray:
@@ -521,6 +558,15 @@ class Eskf:
         self._bg: Vec3 = _ZERO3
         self._ba: Vec3 = _ZERO3
         self._P = np.zeros((N_STATES, N_STATES))
+        # Work arrays, so that no 15x15 array is allocated per update: the transition matrix and
+        # the reset Jacobian (identity except for the entries written each time), two scratch
+        # matrices, and the process noise cached for its interval and noise parameters.
+        self._F = _EYE15.copy()
+        self._G = _EYE15.copy()
+        self._work_a = np.empty((N_STATES, N_STATES))
+        self._work_b = np.empty((N_STATES, N_STATES))
+        self._Q = np.zeros((N_STATES, N_STATES))
+        self._Q_key: tuple[float, ...] = ()
         # covariance-prediction accumulators
         self._acc_T = 0.0
         self._acc_n = 0
@@ -562,7 +608,8 @@ class Eskf:
     def update(self, inputs: SensorInputs) -> VehicleState:
         """Consume the new samples; return the present-time estimate (valid once aligned)."""
         self._tick_us = inputs.t_us
-        self._queue_measurements(inputs)
+        if inputs.gnss is not None or inputs.baro is not None or inputs.mag is not None:
+            self._queue_measurements(inputs)
         imu = inputs.imu
         if imu is None:
             return self._state
@@ -579,8 +626,9 @@ class Eskf:
         f = (accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2])
         a_sf = self._output_step(t, w, f, dt)
         self._advance_filter(t)
+        # positional: a NamedTuple built with a keyword argument costs noticeably more per tick
         self._state = VehicleState(t, self._po, self._vo, (a_sf[0], a_sf[1], a_sf[2] + GRAVITY_M_S2),
-                                   self._qo, w, valid=True)
+                                   self._qo, w, True)
         return self._state
 
     def health(self) -> EstimatorHealth:
@@ -661,18 +709,21 @@ class Eskf:
     # ---------------------------------------------------------------- input guards
     def _check_imu(self, imu: ImuSample) -> tuple[int, Vec3, Vec3, float] | None:
         """Validated (t_us, gyro, accel, dt_s), or None (counted) for a sample to ignore."""
-        if not (is_finite3(imu.gyro_frd_rad_s) and is_finite3(imu.accel_frd_m_s2)):
+        t_us, g, a, dt_us = imu
+        isfinite = math.isfinite
+        if not (isfinite(g[0]) and isfinite(g[1]) and isfinite(g[2])
+                and isfinite(a[0]) and isfinite(a[1]) and isfinite(a[2])):
             self.counters.imu_nonfinite += 1
             return None
-        if self._last_imu_us is not None and imu.t_us <= self._last_imu_us:
+        last = self._last_imu_us
+        if last is not None and t_us <= last:
             self.counters.imu_out_of_order += 1
             return None
-        self._last_imu_us = imu.t_us
-        dt_us = imu.dt_us
+        self._last_imu_us = t_us
         if not IMU_DT_MIN_US <= dt_us <= IMU_DT_MAX_US:
             self.counters.imu_dt_clamped += 1
             dt_us = min(max(dt_us, IMU_DT_MIN_US), IMU_DT_MAX_US)
-        return imu.t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, dt_us * 1e-6
+        return t_us, g, a, dt_us * 1e-6
 
     def _queue_measurements(self, inputs: SensorInputs) -> None:
         """Validate the non-IMU samples; before alignment keep the newest, after it queue them."""
@@ -806,7 +857,8 @@ class Eskf:
         P[2, 2] = var_pos_d
         P[3, 3], P[4, 4], P[5, 5] = var_vel
         R = np.array(quat_to_dcm(self._q))
-        P[6:9, 6:9] = R.T @ np.diag((INIT_TILT_STD_RAD**2, INIT_TILT_STD_RAD**2, yaw_std**2)) @ R
+        P_att = R.T @ np.diag((INIT_TILT_STD_RAD**2, INIT_TILT_STD_RAD**2, yaw_std**2)) @ R
+        P[6:9, 6:9] = 0.5 * (P_att + P_att.T)  # exactly symmetric (the sparse updates assume it)
         P[9:12, 9:12] = _I3 * INIT_GYRO_BIAS_STD_RAD_S**2
         P[12:15, 12:15] = _I3 * INIT_ACCEL_BIAS_STD_M_S2**2
         self._P = P
@@ -862,30 +914,43 @@ class Eskf:
     def _predict_covariance(self) -> None:
         """P ← F P Fᵀ + Q over the accumulated interval T (F from :func:`error_transition`).
 
-        Q from the noise densities integrated over T [Solà §5.4.3 with continuous-time
-        densities]: velocity σ_a²T, position σ_a²T³/3, position-velocity σ_a²T²/2, attitude
-        σ_g²T, biases σ_bg²T and σ_ba²T.
+        F is dense-multiplied: at 15x15 one BLAS product costs about one numpy call, less than
+        any block-sparse form built from slices. F and the products live in preallocated arrays.
         """
         T = self._acc_T
         if self._acc_n == 0 or T <= 0.0:
             return
-        prm = self.params
-        F = error_transition(self._acc_q0, self._q, self._acc_dv, T)
-        hT = 0.5 * T
-        P = F @ self._P @ F.T
-        qa = prm.accel_noise**2
-        qp, qpv, qv = qa * T**3 / 3.0, qa * T * hT, qa * T
-        qg, qbg, qba = prm.gyro_noise**2 * T, prm.gyro_bias_noise**2 * T, prm.accel_bias_noise**2 * T
-        P.flat[_Q_IDX] += [qp, qp, qp, qv, qv, qv, qg, qg, qg, qbg, qbg, qbg, qba, qba, qba,
-                           qpv, qpv, qpv, qpv, qpv, qpv]
-        P += P.T
+        F, P, FP, A = self._F, self._P, self._work_a, self._work_b
+        F.reshape(-1)[_F_IDX] = _transition_values(self._acc_q0, self._q, self._acc_dv, T)
+        np.matmul(F, P, out=FP)
+        np.matmul(FP, F.T, out=A)
+        A += self._process_noise(T)
+        np.add(A, A.T, out=P)  # symmetrise
         P *= 0.5
-        self._P = P
         self._condition_covariance()
         self._acc_T = 0.0
         self._acc_n = 0
         self._acc_dv = [0.0, 0.0, 0.0]
         self._acc_q0 = self._q
+
+    def _process_noise(self, T: float) -> np.ndarray:
+        """Q (15x15) for an interval of T s, rebuilt only when T or a noise parameter changes.
+
+        From the noise densities integrated over T [Solà §5.4.3 with continuous-time
+        densities]: velocity σ_a²T, position σ_a²T³/3, position-velocity σ_a²T²/2, attitude
+        σ_g²T, biases σ_bg²T and σ_ba²T. The parameters are read live, so the cache key holds them.
+        """
+        prm = self.params
+        key = (T, prm.accel_noise, prm.gyro_noise, prm.gyro_bias_noise, prm.accel_bias_noise)
+        if key != self._Q_key:
+            hT = 0.5 * T
+            qa = prm.accel_noise**2
+            qp, qpv, qv = qa * T**3 / 3.0, qa * T * hT, qa * T
+            qg, qbg, qba = prm.gyro_noise**2 * T, prm.gyro_bias_noise**2 * T, prm.accel_bias_noise**2 * T
+            self._Q.reshape(-1)[_Q_IDX] = [qp, qp, qp, qv, qv, qv, qg, qg, qg, qbg, qbg, qbg, qba, qba, qba,
+                                           qpv, qpv, qpv, qpv, qpv, qpv]
+            self._Q_key = key
+        return self._Q
 
     def _condition_covariance(self, check_pd: bool = False) -> None:
         """Keep P finite, symmetric and positive definite (defensive; Joseph form should already).
@@ -897,8 +962,11 @@ class Eskf:
         Cholesky test (used at the 10 Hz GNSS update).
         """
         P = self._P
-        d = P.diagonal()
-        if not ((d > MIN_VARIANCE) & (d < MAX_VARIANCES)).all():
+        # The range test in floats: one conversion and two C-level loops beat four numpy calls.
+        # (A NaN fails both comparisons.)
+        dl = P.diagonal().tolist()
+        if not (all(map(_lt, _MIN_VARIANCES_LIST, dl)) and all(map(_lt, dl, _MAX_VARIANCES_LIST))):
+            d = P.diagonal()
             if not np.all(np.isfinite(P)) or np.any(d <= 0.0):
                 self._repair_covariance()
                 return
@@ -935,9 +1003,14 @@ class Eskf:
         _, pr, vr, qh = hist[0]
         cp, cv, p, v = self._cp, self._cv, self._p, self._v
         gain = min(1.0, dt / (0.01 * self.params.tau_output))
-        dp = ((p[0] - pr[0] - cp[0]) * gain, (p[1] - pr[1] - cp[1]) * gain, (p[2] - pr[2] - cp[2]) * gain)
-        dv = ((v[0] - vr[0] - cv[0]) * gain, (v[1] - vr[1] - cv[1]) * gain, (v[2] - vr[2] - cv[2]) * gain)
-        self._shift_output(dp, dv)
+        # _shift_output by dp, dv, written out (this runs at the IMU rate)
+        dpx, dpy, dpz = (p[0] - pr[0] - cp[0]) * gain, (p[1] - pr[1] - cp[1]) * gain, (p[2] - pr[2] - cp[2]) * gain
+        dvx, dvy, dvz = (v[0] - vr[0] - cv[0]) * gain, (v[1] - vr[1] - cv[1]) * gain, (v[2] - vr[2] - cv[2]) * gain
+        po, vo = self._po, self._vo
+        self._cp = (cp[0] + dpx, cp[1] + dpy, cp[2] + dpz)
+        self._cv = (cv[0] + dvx, cv[1] + dvy, cv[2] + dvz)
+        self._po = (po[0] + dpx, po[1] + dpy, po[2] + dpz)
+        self._vo = (vo[0] + dvx, vo[1] + dvy, vo[2] + dvz)
         # World-frame attitude error q ⊗ q_hist*, as a rotation vector ≈ 2·vec (sign-fixed to w ≥ 0):
         # the error is a fraction of a degree, where the small-angle form is exact to <1e-6 relative.
         w0, x0, y0, z0 = self._q
@@ -993,26 +1066,49 @@ class Eskf:
             self._last_const_pos = t
             self._predict_covariance()
             hp = self._const_pos_hold
-            H = np.zeros((2, N_STATES))
-            H[0, 0] = H[1, 1] = 1.0
-            self._fuse(H, np.eye(2) * CONST_POS_NOISE_M**2, np.array((hp[0] - self._p[0], hp[1] - self._p[1])))
+            self._fuse_selected(_NE, [CONST_POS_NOISE_M**2] * 2, [hp[0] - self._p[0], hp[1] - self._p[1]])
 
-    def _fuse(self, H: np.ndarray, R: np.ndarray, y: np.ndarray, check_pd: bool = False) -> bool:
-        """Joseph update, injection and reset; False (nothing changed) if the result is not finite."""
-        dx, P = joseph_update(self._P, H, R, y)
+    # Measurement updates exploit H's sparsity (every row here touches one state, or the three
+    # attitude states for the compass): with u = P Hᵀ, the Joseph form [Solà §6.1]
+    #   P⁺ = (I - KH) P (I - KH)ᵀ + K R Kᵀ = P - K Uᵀ - U Kᵀ + K S Kᵀ,  S = H P Hᵀ + R,
+    # is O(n²·m) with outer products instead of three dense 15x15 products. It keeps the
+    # Joseph form's property that P⁺ is the covariance of the gain actually used (first-order
+    # insensitive to rounding in K). :func:`joseph_update` is the dense reference; the tests
+    # check these against it.
+    def _fuse_scalar(self, u: np.ndarray, s: float, y: float, check_pd: bool = False) -> bool:
+        """Scalar update from u = P hᵀ (15,), s = h P hᵀ + r and innovation y; inject and reset."""
+        k = u / s
+        # P⁺ = P - k uᵀ - u kᵀ + s k kᵀ = P + M + Mᵀ with M = k (½ s k - u)ᵀ
+        return self._commit(k * y, np.multiply.outer(k, (0.5 * s) * k - u), check_pd)
+
+    def _fuse_selected(self, idx: slice | np.ndarray, var: list[float], y: list[float],
+                       check_pd: bool = False) -> bool:
+        """Update with H = rows of the identity (the states ``idx``), R = diag(var), innovation y."""
+        U = self._P[:, idx]  # P Hᵀ (15, m)
+        S = U[idx] + np.diag(var)
+        K = U @ np.linalg.inv(S)
+        # P⁺ = P - K Uᵀ - U Kᵀ + K S Kᵀ = P + X + Xᵀ with X = K (½ S Kᵀ - Uᵀ), S symmetric
+        return self._commit(K @ np.array(y), K @ (0.5 * (S @ K.T) - U.T), check_pd)
+
+    def _commit(self, dx: np.ndarray, X: np.ndarray, check_pd: bool) -> bool:
+        """P ← P + X + Xᵀ, then injection and reset; False (nothing changed) if not finite."""
+        A = self._work_a
+        np.add(X, X.T, out=A)
+        A += self._P
+        d = dx.tolist()
         # One reduction each: a sum is finite only if every element is (NaN/inf propagate).
-        if not (math.isfinite(float(dx.sum())) and math.isfinite(float(P.sum()))):
+        if not (math.isfinite(sum(d)) and math.isfinite(float(A.sum()))):
             self.counters.bad_updates += 1
             return False
-        self._P = P
-        self._inject(dx.tolist())
+        self._inject(d, A)
         self._condition_covariance(check_pd)
         return True
 
-    def _inject(self, d: list[float]) -> None:
-        """x ← x ⊕ δx [Solà §6.2], then P ← G P Gᵀ with G_θθ = I - [½δθ]× [Solà §6.3.1].
+    def _inject(self, d: list[float], P_post: np.ndarray) -> None:
+        """x ← x ⊕ δx [Solà §6.2], then P ← G P_post Gᵀ with G_θθ = I - [½δθ]× [Solà §6.3.1], symmetrised.
 
-        G differs from I only in the attitude block, so only those rows and columns are touched.
+        G differs from the identity in six entries; the congruence is two dense products in
+        work arrays (cheaper in numpy than slicing out the attitude rows and columns).
         """
         p, v, bg, ba = self._p, self._v, self._bg, self._ba
         self._p = (p[0] + d[0], p[1] + d[1], p[2] + d[2])
@@ -1022,10 +1118,12 @@ class Eskf:
         self._ba = (ba[0] + d[12], ba[1] + d[13], ba[2] + d[14])
         self._acc_q0 = self._q
         hx, hy, hz = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]
-        G = np.array(((1.0, hz, -hy), (-hz, 1.0, hx), (hy, -hx, 1.0)))  # I - [½δθ]×
-        P = self._P
-        P[6:9] = G @ P[6:9]
-        P[:, 6:9] = P[:, 6:9] @ G.T
+        G, GP, P = self._G, self._work_b, self._P
+        G.reshape(-1)[_G_IDX] = (hz, -hy, -hz, hx, hy, -hx)
+        np.matmul(G, P_post, out=GP)
+        np.matmul(GP, G.T, out=P_post)
+        np.add(P_post, P_post.T, out=P)
+        P *= 0.5
 
     def _fuse_gnss(self, s: GnssSample) -> None:
         """GNSS position (NE, and D with GPS height) and velocity (NED), gated per group."""
@@ -1078,9 +1176,7 @@ class Eskf:
             var += vel_var
             innov += y_vel
         if idx:
-            H = np.zeros((len(idx), N_STATES))
-            H[range(len(idx)), idx] = 1.0
-            if self._fuse(H, np.diag(var), np.array(innov), check_pd=True):
+            if self._fuse_selected(_state_index(idx), var, innov, check_pd=True):
                 if pos_ok:
                     c.gnss_pos_fused += 1
                     self._last_pos_fuse = s.t_us
@@ -1143,9 +1239,8 @@ class Eskf:
                 self._reset_height(-s.alt_m, var, s.t_us)
             return
         self._hgt_rej_start = None
-        H = np.zeros((1, N_STATES))
-        H[0, 2] = -1.0
-        if self._fuse(H, np.array(((var,),)), np.array((y,))):
+        # h = -e_D: P hᵀ = -P[:, 2], h P hᵀ = P_DD
+        if self._fuse_scalar(-self._P[:, 2], float(self._P[2, 2]) + var, y):
             self.counters.hgt_fused += 1
             self._last_hgt_fuse = s.t_us
 
@@ -1177,15 +1272,14 @@ class Eskf:
         # Innovation = measured yaw - estimated yaw = declination - heading of the rotated field.
         y = wrap_pi(prm.mag_declination - math.atan2(m_w[1], m_w[0]))
         var = (prm.mag_noise / h) ** 2
-        H = np.zeros((1, N_STATES))
-        H[0, 6:9] = Hb
-        S = float(H[0, 6:9] @ self._P[6:9, 6:9] @ Hb) + var
+        u = self._P[:, _ATT] @ Hb  # P hᵀ, h non-zero on the attitude states only
+        S = float(Hb @ u[_ATT]) + var
         ratio = y * y / ((0.01 * prm.mag_gate) ** 2 * S)
         self._mag_ratio = ratio
         if ratio > 1.0:
             self.counters.mag_rejected += 1
             return
-        if self._fuse(H, np.array(((var,),)), np.array((y,))):
+        if self._fuse_scalar(u, S, y):
             self.counters.mag_fused += 1
 
     def _reset_yaw(self, s: MagSample) -> None:
@@ -1204,7 +1298,8 @@ class Eskf:
         P = self._P
         P[6:9, :] = 0.0
         P[:, 6:9] = 0.0
-        P[6:9, 6:9] = R.T @ np.diag((P_world[0, 0], P_world[1, 1], yaw_std**2)) @ R
+        P_att = R.T @ np.diag((P_world[0, 0], P_world[1, 1], yaw_std**2)) @ R
+        P[6:9, 6:9] = 0.5 * (P_att + P_att.T)  # exactly symmetric (the sparse updates assume it)
         self._qo = quat_mul(q_delta, self._qo)
         self._out_hist = deque(((th, ph, vh, quat_mul(q_delta, qh)) for th, ph, vh, qh in self._out_hist),
                                maxlen=self._out_hist.maxlen)
