@@ -161,6 +161,7 @@ class Copter:
         self.nonfinite_inputs = 0
         self._tick_us: int | None = None
         self._pos_us: int | None = None
+        self._pos_period_us = 1_000_000 // POS_RATE_HZ
         self.dt = _MAIN_PERIOD_S
 
         # Arm and gripper: the manager starts once the first servo feedback arrives.
@@ -265,6 +266,12 @@ class Copter:
             self._start_takeoff(now, self._takeoff_pending)
             self._takeoff_pending = None
         if self.flying:
+            traj = self.guided.trajectory
+            if (self.mode is self.guided and traj is not None and now < traj.t0_us + self._pos_period_us
+                    and not self._arm_is_stowed()):
+                # Interlock: a new leg waits, holding, until the arm has folded (it must be
+                # stowed above ARM_SPD_MAX, and moving off is no longer a hover).
+                traj.t0_us = now + self._pos_period_us
             self.ref = self.mode.update(now, self.est)
         else:
             self.ref = hold_setpoint(now, self.est.pos_ned_m, self._yaw())
@@ -477,6 +484,9 @@ class Copter:
         self.controller.reset()
         self.mode.enter(self.hal.now_us(), self.est, self._yaw())
         self._log_mode()
+
+    def _arm_is_stowed(self) -> bool:
+        return not self.arm_params.enable or (self.arm_out is not None and self.arm_out.status.stowed)
 
     def _arm_interlock(self, what: str) -> None:
         """Arming, take-off and landing need the arm present, healthy and stowed."""
