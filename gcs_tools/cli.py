@@ -1,9 +1,11 @@
 """The ``quadarm`` command.
 
-    quadarm delivery [--mission FILE] [--out DIR] [--no-payload] [--seed N] [--speedup X] [--gui]
+    quadarm delivery [--mission FILE] [--out DIR] [--rigid | --no-payload] [--seed N] [--speedup X] [--gui]
         Fly a delivery mission file (QGC WPL 110 or .plan; default
-        missions/delivery_path1.waypoints) in SITL, headless by default, and write plots,
-        the flight log and a short report to DIR.
+        missions/delivery_path1.waypoints) in SITL, headless by default: the vehicle
+        carries the package in its gripper and DO_GRIPPER releases it. Writes plots, the
+        flight log and a short report to DIR. --rigid carries arm and package as one rigid
+        block (the flying-core configuration); --no-payload flies the bare airframe.
     quadarm paramdoc [--check]
         Regenerate (or check) docs/parameters.md.
 
@@ -21,6 +23,7 @@ from pathlib import Path
 def _delivery(args: argparse.Namespace) -> int:
     from gcs_tools.mission import MissionError, load_mission
     from gcs_tools.report import plot_tracking, write_summary
+    from sitl.arm_sim import HELD_PACKAGE
     from sitl.physics import PhysicsConfig
     from sitl.runner import SimConfig, Simulation
     from sitl.scenarios import DeliveryConfig, fly_mission
@@ -30,11 +33,15 @@ def _delivery(args: argparse.Namespace) -> int:
     except MissionError as err:
         print(f"quadarm: {err}", file=sys.stderr)
         return 2
-    cfg = DeliveryConfig(((0.0, 0.0, 0.0),), payload=not args.no_payload, seed=args.seed)
-    sim = Simulation(SimConfig(physics=PhysicsConfig(payload=cfg.payload, gui=args.gui), seed=args.seed,
-                               speedup=args.speedup))
+    arm = not (args.rigid or args.no_payload)
+    cfg = DeliveryConfig(((0.0, 0.0, 0.0),), payload=not args.no_payload, seed=args.seed, arm=arm)
+    sim = Simulation(SimConfig(physics=PhysicsConfig(payload=cfg.payload, arm=arm, gui=args.gui), seed=args.seed,
+                               speedup=args.speedup, package=HELD_PACKAGE if arm else None))
     try:
         rec, sim = fly_mission(mission, cfg, sim)
+        package = None if sim.arm_sim is None else {
+            "released": not sim.arm_sim.holding and sim.arm_sim.release_count > 0,
+            "position_enu_m": [round(v, 3) for v in sim.arm_sim.package_pos_enu()]}
     except TimeoutError as err:
         print(f"quadarm: the flight did not complete: {err}", file=sys.stderr)
         return 1
@@ -45,12 +52,13 @@ def _delivery(args: argparse.Namespace) -> int:
     rms, mx = rec.rms(), rec.max_abs()
     result = {
         "mission": str(args.mission),
-        "payload": cfg.payload,
+        "vehicle": "articulated arm + package" if arm else ("rigid arm + package" if cfg.payload else "bare"),
         "estimator": sim.fcu.estimator.name,
         "rms_m": {k: round(v, 5) for k, v in rms.items()},
         "max_m": {k: round(v, 5) for k, v in mx.items()},
         "events_s": [(round(t, 2), e) for t, e in rec.events],
         "landed_and_disarmed": not sim.fcu.armed,
+        "package": package,
         "statustext": [t for _, t in sim.fcu.statustext],
     }
     images = plot_tracking(rec, out, f"{Path(args.mission).name} (SITL, truth against reference)", stem="delivery")
@@ -61,7 +69,8 @@ def _delivery(args: argparse.Namespace) -> int:
     report = write_summary(out, "quadarm delivery mission", result, images)
     print(json.dumps(result))
     print(f"report: {report}")
-    return 0 if result["landed_and_disarmed"] else 1
+    delivered = result["package"] is None or not mission.actions or result["package"]["released"]
+    return 0 if result["landed_and_disarmed"] and delivered else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--mission", type=Path, default=Path("missions/delivery_path1.waypoints"),
                    help="mission file, QGC WPL 110 or .plan (default missions/delivery_path1.waypoints)")
     d.add_argument("--out", type=Path, default=Path("out/delivery"), help="output folder (default out/delivery)")
-    d.add_argument("--no-payload", action="store_true", help="fly without the arm and package")
+    kind = d.add_mutually_exclusive_group()
+    kind.add_argument("--rigid", action="store_true", help="arm and package as one rigid block below the body")
+    kind.add_argument("--no-payload", action="store_true", help="fly the bare airframe, no arm, no package")
     d.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")
     d.add_argument("--speedup", type=float, default=None, help="pace at N× real time (default: as fast as possible)")
     d.add_argument("--gui", action="store_true", help="open the PyBullet GUI")

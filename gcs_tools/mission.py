@@ -6,8 +6,8 @@ home position, and the commands this build flies. Every problem names the item a
 says what to fix; nothing is flown from a file that has one.
 
 Supported commands: NAV_WAYPOINT (16), NAV_TAKEOFF (22), NAV_LAND (21),
-DO_CHANGE_SPEED (178). Anything else is rejected by name (a documented limitation
-until the AUTO mission engine lands). Frames: GLOBAL (0), GLOBAL_RELATIVE_ALT (3) and
+DO_CHANGE_SPEED (178), DO_GRIPPER (211; param2 0 release, 1 grab). Anything else is
+rejected by name (a documented limitation until the AUTO mission engine lands). Frames: GLOBAL (0), GLOBAL_RELATIVE_ALT (3) and
 their _INT variants (5, 6); altitudes are relative to home.
 """
 
@@ -22,9 +22,9 @@ from pymavlink import mavutil, mavwp
 
 EARTH_RADIUS_M = 6_378_137.0  # WGS-84 equatorial radius, for the local flat-earth projection
 MAV = mavutil.mavlink
-NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF, DO_CHANGE_SPEED = 16, 21, 22, 178
+NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF, DO_CHANGE_SPEED, DO_GRIPPER = 16, 21, 22, 178, 211
 SUPPORTED = {NAV_WAYPOINT: "NAV_WAYPOINT", NAV_TAKEOFF: "NAV_TAKEOFF", NAV_LAND: "NAV_LAND",
-             DO_CHANGE_SPEED: "DO_CHANGE_SPEED"}
+             DO_CHANGE_SPEED: "DO_CHANGE_SPEED", DO_GRIPPER: "DO_GRIPPER"}
 ABSOLUTE_FRAMES = {0, 5}  # GLOBAL, GLOBAL_INT: altitude above mean sea level
 RELATIVE_FRAMES = {3, 6}  # GLOBAL_RELATIVE_ALT(_INT): altitude above home
 
@@ -56,11 +56,22 @@ class LocalWaypoint:
 
 
 @dataclass(frozen=True, slots=True)
+class GripperAction:
+    """DO_GRIPPER at this point of the mission: grab (True) or release (False)."""
+
+    grab: bool
+
+
+@dataclass(frozen=True, slots=True)
 class LocalMission:
-    home: tuple[float, float, float]  # lat deg, lon deg, alt m AMSL
+    """home: lat deg, lon deg, alt m AMSL. waypoints: the navigation items in order; actions:
+    (index into waypoints after which the action runs, action)."""
+
+    home: tuple[float, float, float]
     takeoff_alt_m: float
     waypoints: tuple[LocalWaypoint, ...]
     land: bool
+    actions: tuple[tuple[int, GripperAction], ...] = ()
 
 
 def _items_from_wpl(path: Path) -> tuple[tuple[float, float, float] | None, list[MissionItem]]:
@@ -120,6 +131,7 @@ def to_local(home: tuple[float, float, float], items: list[MissionItem], name: s
     takeoff_alt = None
     speed: float | None = None
     wps: list[LocalWaypoint] = []
+    actions: list[tuple[int, GripperAction]] = []
     land = False
     for it in items:
         where = f"{name}: item {it.seq}"
@@ -133,6 +145,14 @@ def to_local(home: tuple[float, float, float], items: list[MissionItem], name: s
             if not (math.isfinite(s) and 0.1 <= s <= 20.0):
                 raise MissionError(f"{where}: DO_CHANGE_SPEED speed {s} m/s must be within 0.1 … 20")
             speed = s
+            continue
+        if it.command == DO_GRIPPER:
+            action = it.params[1]
+            if action not in (0.0, 1.0):
+                raise MissionError(f"{where}: DO_GRIPPER action {action} must be 0 (release) or 1 (grab)")
+            if takeoff_alt is None:
+                raise MissionError(f"{where}: DO_GRIPPER before NAV_TAKEOFF; the gripper is set before arming")
+            actions.append((len(wps) - 1, GripperAction(action == 1.0)))
             continue
         if it.frame not in ABSOLUTE_FRAMES | RELATIVE_FRAMES:
             raise MissionError(f"{where}: frame {it.frame} is not supported (use 3, GLOBAL_RELATIVE_ALT)")
@@ -163,7 +183,7 @@ def to_local(home: tuple[float, float, float], items: list[MissionItem], name: s
         wps.append(LocalWaypoint((north, east, -alt), speed, hold))
     if takeoff_alt is None:
         raise MissionError(f"{name}: no NAV_TAKEOFF item")
-    return LocalMission(home, takeoff_alt, tuple(wps), land)
+    return LocalMission(home, takeoff_alt, tuple(wps), land, tuple(actions))
 
 
 def load_mission(path: str | Path) -> LocalMission:

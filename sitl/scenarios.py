@@ -13,7 +13,9 @@ from dataclasses import dataclass, field
 
 from fcu.copter import Copter
 from fcu.trajectory import Waypoint
+from fcu.arm.gripper import GripState
 from gcs_tools.mission import LocalMission, LocalWaypoint
+from sitl.arm_sim import HELD_PACKAGE
 from sitl.physics import PhysicsConfig
 from sitl.runner import SimConfig, Simulation
 
@@ -74,6 +76,7 @@ class DeliveryConfig:
     hold_end_s: float = 3.0
     gnss_profile: str = "rtk"
     estimator: str = "eskf"  # "eskf" (AHRS_EKF_TYPE 3) or "truth" (10)
+    arm: bool = False  # the articulated arm holding the package, instead of the rigid block
     configure: Callable[[Copter], None] | None = None
 
 
@@ -107,6 +110,16 @@ def path_mission(path: Sequence[Vec3], speed_m_s: float, hold_start_s: float, ho
     return LocalMission((0.0, 0.0, 0.0), max(path[0][2], 0.1), tuple(wps), land=True)
 
 
+def _gripper(sim: Simulation, grab: bool, rec: FlightRecord, timeout_s: float = 10.0) -> None:
+    """DO_GRIPPER: command it and wait (holding position) until the gripper confirms."""
+    c = sim.fcu
+    rec.events.append((sim.t_us * 1e-6, "grab" if grab else "release"))
+    c.grip(grab)
+    done_state = GripState.GRABBED if grab else GripState.RELEASED
+    if not sim.run_until(lambda: c.gripper.state == done_state, timeout_s, raise_on_timeout=False):
+        rec.events.append((sim.t_us * 1e-6, "gripper did not confirm"))
+
+
 def fly_path(cfg: DeliveryConfig, sim: Simulation | None = None) -> tuple[FlightRecord, Simulation]:
     """Take off to the path's first point, fly it, land; returns the record and the simulation."""
     return fly_mission(path_mission(cfg.path, cfg.speed_m_s, cfg.hold_start_s, cfg.hold_end_s), cfg, sim)
@@ -122,8 +135,10 @@ def fly_mission(mission: LocalMission, cfg: DeliveryConfig, sim: Simulation | No
     """
     start = cfg.path[0]
     if sim is None:
-        sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=cfg.payload),
-                                   sensors=cfg.sensors, seed=cfg.seed, gnss_profile=cfg.gnss_profile))
+        sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=cfg.payload,
+                                                         arm=cfg.arm),
+                                   sensors=cfg.sensors, seed=cfg.seed, gnss_profile=cfg.gnss_profile,
+                                   package=HELD_PACKAGE if cfg.arm and cfg.payload else None))
     c = sim.fcu
     rest = sim.physics.rest_height_m
     rec = FlightRecord()
@@ -140,7 +155,10 @@ def fly_mission(mission: LocalMission, cfg: DeliveryConfig, sim: Simulation | No
     configure_estimator(sim, cfg.estimator, cfg.gnss_profile)
     if cfg.configure is not None:
         cfg.configure(c)
-    sim.run_until(lambda: c.health().arm_ready, 60.0)
+    if sim.arm_sim is not None and sim.arm_sim.holding:
+        c.grip(True)  # the package is in the gripper at power-on; the jaw switch confirms it
+    sim.run_until(lambda: c.health().arm_ready and (not c.arm_params.enable or (
+        c.arm_out is not None and c.arm_out.status.stowed)), 60.0)
     rec.events.append((sim.t_us * 1e-6, "arm"))
     c.arm()
     home = c.est.pos_ned_m
@@ -153,11 +171,24 @@ def fly_mission(mission: LocalMission, cfg: DeliveryConfig, sim: Simulation | No
         legs = legs[:-1]  # NAV_LAND: LAND mode from where the vehicle is
     wps = [Waypoint((home[0] + w.pos_ned_m[0], home[1] + w.pos_ned_m[1], home[2] + w.pos_ned_m[2]), yaw, w.hold_s,
                     w.speed_m_s) for w in legs]
-    if wps:
-        c.fly_waypoints(wps)
+    # Waypoints are flown in runs between the mission's actions (DO_GRIPPER at a waypoint).
+    cuts = sorted({i for i, _ in mission.actions if i < len(wps)})
+    runs, first = [], 0
+    for cut in [*cuts, len(wps) - 1]:
+        if cut >= first:
+            runs.append((first, cut))
+            first = cut + 1
+    for index, action in mission.actions:
+        if index < 0:
+            _gripper(sim, action.grab, rec)
+    for lo, hi in runs:
+        c.fly_waypoints(wps[lo:hi + 1])
         scoring[0] = True
         sim.run_until(lambda: c.guided.done(sim.t_us), 3600.0)
         scoring[0] = False
+        for index, action in mission.actions:
+            if index == hi:
+                _gripper(sim, action.grab, rec)
     if mission.land:
         rec.events.append((sim.t_us * 1e-6, "land"))
         c.land()
