@@ -7,8 +7,9 @@ says what to fix; nothing is flown from a file that has one.
 
 Supported commands: NAV_WAYPOINT (16), NAV_TAKEOFF (22), NAV_LAND (21),
 DO_CHANGE_SPEED (178), DO_GRIPPER (211; param2 0 release, 1 grab). Anything else is
-rejected by name (a documented limitation until the AUTO mission engine lands). Frames: GLOBAL (0), GLOBAL_RELATIVE_ALT (3) and
-their _INT variants (5, 6); altitudes are relative to home.
+rejected by name (a documented limitation until the AUTO mission engine lands).
+Frames: GLOBAL (0), GLOBAL_RELATIVE_ALT (3) and their _INT variants (5, 6); altitudes
+are relative to home.
 """
 
 from __future__ import annotations

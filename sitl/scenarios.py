@@ -11,9 +11,9 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from fcu.arm.gripper import GripState
 from fcu.copter import Copter
 from fcu.trajectory import Waypoint
-from fcu.arm.gripper import GripState
 from gcs_tools.mission import LocalMission, LocalWaypoint
 from sitl.arm_sim import HELD_PACKAGE
 from sitl.physics import PhysicsConfig
