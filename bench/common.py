@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 import os
 import platform
-import tempfile
 from pathlib import Path
 
+from gcs_tools.files import atomic_write_text
 from sitl.scenarios import DELIVERY_PATH_1  # re-exported for the benchmarks
 
 __all__ = ["BENCH_DOC", "DELIVERY_PATH_1", "ROOT", "atomic_write_text", "machine_note", "print_json",
@@ -22,19 +22,6 @@ _HEADER = """# Benchmarks
 Every figure on this page is written by a script under `bench/`; rerun the command given with each
 section to reproduce it. Tests check behaviour; speed and accuracy are measured here.
 """
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so readers see the old or the new file, never a partial one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def update_doc_section(key: str, markdown: str) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 
 def _delivery(args: argparse.Namespace) -> int:
+    from gcs_tools.files import atomic_write_text
     from gcs_tools.mission import MissionError, load_mission
     from gcs_tools.report import plot_tracking, write_summary
     from sitl.arm_sim import HELD_PACKAGE
@@ -62,10 +63,7 @@ def _delivery(args: argparse.Namespace) -> int:
         "statustext": [t for _, t in sim.fcu.statustext],
     }
     images = plot_tracking(rec, out, f"{Path(args.mission).name} (SITL, truth against reference)", stem="delivery")
-    log_path = out / "flight_log.csv"
-    tmp = log_path.with_name(".flight_log.tmp")
-    tmp.write_text(sim.fcu.log.to_text())
-    tmp.replace(log_path)
+    atomic_write_text(out / "flight_log.csv", sim.fcu.log.to_text())
     report = write_summary(out, "quadarm delivery mission", result, images)
     print(json.dumps(result))
     print(f"report: {report}")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fcu.copter import Copter
 from fcu.params import ParamRegistry
+from gcs_tools.files import atomic_write_text
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 
@@ -47,10 +48,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{DOC.name} is out of date: run python -m gcs_tools.paramdoc", file=sys.stderr)
             return 1
         return 0
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    tmp = DOC.with_suffix(".tmp")
-    tmp.write_text(text)
-    tmp.replace(DOC)
+    atomic_write_text(DOC, text)
     print(f"wrote {DOC} ({len(registry())} parameters)")
     return 0
 

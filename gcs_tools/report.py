@@ -53,8 +53,4 @@ def write_summary(out_dir: Path, title: str, result: dict, images: list[Path]) -
     """A short Markdown summary beside the plots (atomic write)."""
     lines = [f"# {title}", "", "```json", json.dumps(result, indent=2), "```", ""]
     lines += [f"![{p.stem}]({p.name})" for p in images]
-    path = out_dir / "summary.md"
-    tmp = path.with_name(".summary.md.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write_text(out_dir / "summary.md", "\n".join(lines) + "\n")

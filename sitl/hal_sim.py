@@ -7,13 +7,13 @@ the clock, and where its PWM outputs go. ``truth_state`` is the one SITL-only ex
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from fcu.hal import MemoryStorage
 from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
+from gcs_tools.files import atomic_write_bytes
 from sitl.physics import QuadPhysics
 
 
@@ -25,36 +25,13 @@ class FileStorage:
         self.dir.mkdir(parents=True, exist_ok=True)
 
     def storage_read(self, name: str) -> bytes | None:
-        path = self.dir / name
         try:
-            return path.read_bytes()
+            return (self.dir / name).read_bytes()
         except FileNotFoundError:
             return None
 
     def storage_write(self, name: str, data: bytes) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=self.dir)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.dir / name)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
-
-class MemoryStorage:
-    """Storage that forgets at exit (the default for benchmarks and tests)."""
-
-    def __init__(self) -> None:
-        self._blobs: dict[str, bytes] = {}
-
-    def storage_read(self, name: str) -> bytes | None:
-        return self._blobs.get(name)
-
-    def storage_write(self, name: str, data: bytes) -> None:
-        self._blobs[name] = bytes(data)
+        atomic_write_bytes(self.dir / name, data)
 
 
 class SimHal:

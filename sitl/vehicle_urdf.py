@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from gcs_tools.files import atomic_write_text
 from sitl.airframe import M300, Airframe
 
 ASSETS = Path(__file__).resolve().parent / "assets"
@@ -100,9 +101,7 @@ def render_assets() -> dict[Path, str]:
 
 def main() -> int:
     for path, text in render_assets().items():
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write_text(path, text)
         print(f"wrote {path.name}")
     return 0
 
