@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from gcs_tools.files import atomic_write_text
 from sitl.scenarios import FlightRecord
 
 
