@@ -1,6 +1,6 @@
 """Real-time factor of the full stack: physics 1 kHz, FCU 400 Hz, sensors on, one process.
 
-    python bench/rtf.py --json [--seconds 60]
+    python bench/rtf.py --json [--seconds 60] [--estimator eskf|truth] [--vehicle rigid|arm]
 
 Flies take-off, a square of waypoints and a landing for at least --seconds of
 simulated time. A first, plain run gives the real-time factor; a second run with
@@ -20,12 +20,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import machine_note, print_json, update_doc_section
 from fcu.trajectory import Waypoint
+from sitl.arm_sim import HELD_PACKAGE
+from sitl.physics import PhysicsConfig
 from sitl.runner import SimConfig, Simulation
+from sitl.scenarios import configure_estimator
+
+
+def _sim(seed: int, estimator: str, vehicle: str) -> Simulation:
+    arm = vehicle == "arm"
+    sim = Simulation(SimConfig(physics=PhysicsConfig(arm=arm), sensors=True, seed=seed,
+                               package=HELD_PACKAGE if arm else None))
+    configure_estimator(sim, estimator, "rtk")
+    if arm:
+        sim.fcu.grip(True)
+    return sim
 
 
 def _mission(sim: Simulation, seconds: float) -> None:
     c = sim.fcu
-    sim.run_until(lambda: c.health().arm_ready, 30.0)
+    sim.run_until(lambda: c.health().arm_ready and (not c.arm_params.enable or (
+        c.arm_out is not None and c.arm_out.status.stowed)), 30.0)
     c.arm()
     c.takeoff(5.0)
     sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 30.0)
@@ -41,8 +55,8 @@ def _mission(sim: Simulation, seconds: float) -> None:
         sim.run_for(seconds - sim.t_us * 1e-6)
 
 
-def plain_run(seconds: float, seed: int) -> tuple[float, float]:
-    sim = Simulation(SimConfig(sensors=True, seed=seed))
+def plain_run(seconds: float, seed: int, estimator: str, vehicle: str) -> tuple[float, float]:
+    sim = _sim(seed, estimator, vehicle)
     t0 = time.perf_counter()
     _mission(sim, seconds)
     wall = time.perf_counter() - t0
@@ -51,8 +65,8 @@ def plain_run(seconds: float, seed: int) -> tuple[float, float]:
     return sim_s / wall, sim_s
 
 
-def timed_run(seconds: float, seed: int) -> dict:
-    sim = Simulation(SimConfig(sensors=True, seed=seed))
+def timed_run(seconds: float, seed: int, estimator: str, vehicle: str) -> dict:
+    sim = _sim(seed, estimator, vehicle)
     ph, fcu, suite = sim.physics, sim.fcu, sim.suite
     clock = time.perf_counter_ns
     acc = {"fcu": 0, "physics": 0, "sensors": 0}
@@ -94,19 +108,24 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (≥ 60 for the record)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--estimator", default="eskf", choices=("eskf", "truth"))
+    ap.add_argument("--vehicle", default="rigid", choices=("rigid", "arm"),
+                    help="rigid: arm and package as one block (the flying core); arm: the articulated arm")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args(argv)
-    rtf, sim_s = plain_run(args.seconds, args.seed)
-    detail = timed_run(args.seconds, args.seed)
+    rtf, sim_s = plain_run(args.seconds, args.seed, args.estimator, args.vehicle)
+    detail = timed_run(args.seconds, args.seed, args.estimator, args.vehicle)
     table = detail.pop("table")
-    result = {"rtf": round(rtf, 2), "physics_hz": 1000, "fcu_hz": 400, "sim_s": round(sim_s, 1), **detail}
+    result = {"rtf": round(rtf, 2), "physics_hz": 1000, "fcu_hz": 400, "sim_s": round(sim_s, 1),
+              "estimator": args.estimator, "vehicle": args.vehicle, **detail}
     if not args.no_doc:
-        update_doc_section("rtf", "\n".join([
-            "## Real-time factor (full stack, one process)",
+        update_doc_section(f"rtf:{args.vehicle}:{args.estimator}", "\n".join([
+            f"## Real-time factor: {args.vehicle} vehicle, {args.estimator} estimator (full stack, one process)",
             "",
-            f"`python bench/rtf.py --json` ({machine_note()}): **{result['rtf']}× real time** over "
-            f"{result['sim_s']} s of simulated flight (physics 1 kHz, FCU 400 Hz, IMU/GNSS/baro/mag/battery on).",
+            f"`python bench/rtf.py --vehicle {args.vehicle} --estimator {args.estimator} --json` ({machine_note()}): "
+            f"**{result['rtf']}× real time** over {result['sim_s']} s of simulated flight (physics 1 kHz, FCU 400 Hz, "
+            "IMU/GNSS/baro/mag/battery on).",
             "",
             f"- FCU tick: {result['us_per_fcu_tick']} µs; physics step (PyBullet + rotors + drag): "
             f"{result['us_per_physics_step']} µs; sensors: {result['us_sensors_per_physics_step']} µs per "
