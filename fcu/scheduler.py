@@ -10,6 +10,7 @@ Slow tasks are spread over phases so that they do not all land on the same tick.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -110,48 +111,71 @@ class Scheduler:
         self.tick_count = 0
         self.loop_overruns = 0
         self._period_ns = 1_000_000_000 // main_rate_hz
+        # The tasks due on each tick of the common period, in table order, precomputed so
+        # that a tick does no modulo arithmetic per task.
+        period = math.lcm(*(s.divisor for s in self._slots)) if self._slots else 1
+        self._due = [[(k, s.task.fn) for k, s in enumerate(self._slots) if t % s.divisor == s.phase]
+                     for t in range(period)]
+        n = len(self._slots)
+        self._runs = [0] * n
+        self._total_ns = [0] * n
+        self._max_ns = [0] * n
+        self._overruns = [0] * n
+        self._budget_ns = [s.budget_ns for s in self._slots]
 
     @property
     def tasks(self) -> list[Task]:
         return [s.task for s in self._slots]
 
     def stats(self) -> dict[str, TaskStats]:
-        return {s.task.name: s.stats for s in self._slots}
+        """Per-task statistics (a snapshot)."""
+        out = {}
+        for k, s in enumerate(self._slots):
+            st = s.stats
+            st.runs, st.total_ns, st.max_ns, st.overruns = (self._runs[k], self._total_ns[k], self._max_ns[k],
+                                                            self._overruns[k])
+            out[s.task.name] = st
+        return out
+
+    def reset_stats(self) -> None:
+        """Start the cost statistics afresh (benchmarks measure a steady phase)."""
+        n = len(self._slots)
+        self._runs, self._total_ns, self._max_ns, self._overruns = [0] * n, [0] * n, [0] * n, [0] * n
 
     def tick(self) -> None:
         """Run the tasks due on this tick, in table order."""
         n = self.tick_count
         cpu = self._cpu_ns
+        runs, total, worst, over, budget = self._runs, self._total_ns, self._max_ns, self._overruns, self._budget_ns
         t_loop = t0 = cpu()
-        for slot in self._slots:
-            div = slot.divisor
-            if div != 1 and n % div != slot.phase:
-                continue
+        for k, fn in self._due[n % len(self._due)]:
             try:
-                slot.task.fn()
+                fn()
             except Exception as err:  # the loop must survive a faulty task
-                slot.stats.errors += 1
-                slot.stats.last_error = repr(err)
-                if self._on_error is not None:
-                    self._on_error(slot.task.name, err)
+                self._fault(k, err)
             t1 = cpu()
             dt = t1 - t0
             t0 = t1
-            st = slot.stats
-            st.runs += 1
-            st.total_ns += dt
-            if dt > st.max_ns:
-                st.max_ns = dt
-                if dt > slot.budget_ns:
-                    st.overruns += 1
-            elif dt > slot.budget_ns:
-                st.overruns += 1
+            runs[k] += 1
+            total[k] += dt
+            if dt > worst[k]:
+                worst[k] = dt
+            if dt > budget[k]:
+                over[k] += 1
         if t0 - t_loop > self._period_ns:
             self.loop_overruns += 1
         self.tick_count = n + 1
 
+    def _fault(self, k: int, err: Exception) -> None:
+        slot = self._slots[k]
+        slot.stats.errors += 1
+        slot.stats.last_error = repr(err)
+        if self._on_error is not None:
+            self._on_error(slot.task.name, err)
+
     def table_text(self) -> str:
         """The table with measured costs, as a Markdown table."""
+        self.stats()
         rows = ["| task | rate Hz | budget µs | runs | mean µs | max µs | overruns | errors |",
                 "|---|---|---|---|---|---|---|---|"]
         for s in self._slots:

@@ -29,6 +29,7 @@ changing one sensor's configuration does not change another sensor's noise.
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
@@ -378,6 +379,7 @@ def param_names(group_cls: type) -> tuple[str, ...]:
 # -- IMU ------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=64)
 def _gauss_markov_coeffs(intensity: float, tau_s: float, dt_s: float) -> tuple[float, float]:
     """(φ, σ_step) of a first-order Gauss-Markov process over ``dt_s`` seconds.
 
@@ -385,6 +387,7 @@ def _gauss_markov_coeffs(intensity: float, tau_s: float, dt_s: float) -> tuple[f
     of x per √s) and correlation time ``tau_s`` (s); exact discretisation, Maybeck,
     *Stochastic Models, Estimation and Control* vol. 1 (1979), eq. 4-114.
     ``tau_s <= 0`` gives the pure random walk (φ = 1, σ_step = intensity·√dt).
+    Memoised: the arguments change only with a parameter or an irregular interval.
     """
     if tau_s <= 0.0:
         return 1.0, intensity * math.sqrt(dt_s)
