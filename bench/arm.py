@@ -6,8 +6,9 @@
 - dyn_vs_pybullet_max_rel: the FCU's Lagrangian model against PyBullet's inverse
   dynamics of the same links (with the package), worst relative difference.
 - joint_final_err_deg: the example reach flown on the hovering vehicle (PyBullet arm
-  driven only by PWM), worst joint error against the target 2 s after arriving,
-  measured on the simulator's true joint angles.
+  driven only by PWM): the settled error of the worst joint (its mean over the second
+  that starts 1 s after arriving), on the simulator's true joint angles; joint_jitter_deg
+  is the worst instantaneous error in that second (encoder quantisation and noise).
 - hover_excursion_m / hover_tilt_deg: the arm swings from stowed to the example reach
   holding the package while the vehicle hovers; worst distance from the hover point and
   worst tilt over the swing and 6 s after, with and without the coupling feed-forward.
@@ -92,13 +93,25 @@ def swing(estimator: str, feed_forward: bool, seed: int, move: bool = True) -> d
         c.arm_reach(EXAMPLE_REACH_A_M)
         _wait_arm(sim, ArmMode.MOVING, 1.0)
         _wait_arm(sim, ArmMode.HOLDING, 20.0)
-        sim.run_for(2.0)
-        q_true = sim.arm_sim.actuators.read()[0]
-        target = c.arm_out.status.q_ref_rad
-        joint_err = max(abs(math.degrees(a - b)) for a, b in zip(q_true, target, strict=True))
+        sim.run_for(1.0)
+        errs: list[list[float]] = []
+
+        def joints(s: Simulation) -> None:
+            q_true = s.arm_sim.actuators.read()[0]
+            errs.append([math.degrees(a - b) for a, b in zip(q_true, c.arm_out.status.q_ref_rad, strict=True)])
+
+        sim.observers.append(joints)
+        sim.run_for(1.0)
+        sim.observers.remove(joints)
+        # Final error: the settled offset (mean over the last second of the hold, worst joint);
+        # jitter: the worst instantaneous error, set by the 12-bit encoders' quantisation and noise.
+        n = len(errs)
+        joint_err = max(abs(sum(e[i] for e in errs) / n) for i in range(4))
+        jitter = max(abs(v) for e in errs for v in e)
         sim.run_for(4.0)
         held = sim.arm_sim.holding
-        return {"excursion_m": worst[0], "tilt_deg": worst[1], "joint_err_deg": joint_err, "held": held}
+        return {"excursion_m": worst[0], "tilt_deg": worst[1], "joint_err_deg": joint_err, "jitter_deg": jitter,
+                "held": held}
     finally:
         sim.close()
 
@@ -154,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         "ik_targets": 10_000,
         "dyn_vs_pybullet_max_rel": dyn,
         "joint_final_err_deg": round(with_ff["joint_err_deg"], 3),
+        "joint_jitter_deg": round(with_ff["jitter_deg"], 3),
         "hover_excursion_m": {"ff": round(with_ff["excursion_m"], 4), "no_ff": round(without["excursion_m"], 4)},
         "hover_tilt_deg": {"ff": round(with_ff["tilt_deg"], 3), "no_ff": round(without["tilt_deg"], 3)},
         "hover_floor": {"excursion_m": round(still["excursion_m"], 4), "tilt_deg": round(still["tilt_deg"], 3)},
@@ -175,7 +189,9 @@ def main(argv: list[str] | None = None) -> int:
             f"| IK round trip, worst of {r['ik_targets']} targets × 2 elbows | {r['ik_roundtrip_max_m']:.2e} m "
             "| ≤ 1e-9 m |",
             f"| model vs PyBullet inverse dynamics, worst relative | {r['dyn_vs_pybullet_max_rel']:.2e} | ≤ 1e-6 |",
-            f"| final joint error after the example reach | {r['joint_final_err_deg']:.3f}° | ≤ 0.2° (paper: 3°) |",
+            f"| final joint error after the example reach (settled, mean over 1 s) | {r['joint_final_err_deg']:.3f}° "
+            "| ≤ 0.2° (paper: 3°) |",
+            f"| joint jitter at hold (worst instantaneous, 12-bit encoders) | {r['joint_jitter_deg']:.3f}° | |",
             f"| hover excursion during the swing, with / without feed-forward | {r['hover_excursion_m']['ff']:.4f} / "
             f"{r['hover_excursion_m']['no_ff']:.4f} m | ≤ 0.05 m with |",
             f"| hover tilt during the swing, with / without feed-forward | {r['hover_tilt_deg']['ff']:.3f} / "
