@@ -7,11 +7,11 @@ import os
 import platform
 from pathlib import Path
 
-from gcs_tools.files import atomic_write_text
+from gcs_tools.files import atomic_write_bytes, atomic_write_text
 from sitl.scenarios import DELIVERY_PATH_1  # re-exported for the benchmarks
 
 __all__ = ["BENCH_DOC", "DELIVERY_PATH_1", "ROOT", "atomic_write_text", "machine_note", "print_json",
-           "update_doc_section"]
+           "publish_image", "update_doc_section"]
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH_DOC = ROOT / "docs" / "benchmarks.md"
@@ -36,6 +36,15 @@ def update_doc_section(key: str, markdown: str) -> None:
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
     atomic_write_text(BENCH_DOC, text)
+
+
+DOC_IMG = ROOT / "docs" / "img"
+
+
+def publish_image(src: Path) -> str:
+    """Copy a plot into docs/img/ (atomically) and return its link relative to docs/benchmarks.md."""
+    atomic_write_bytes(DOC_IMG / src.name, src.read_bytes())
+    return f"img/{src.name}"
 
 
 def machine_note() -> str:

@@ -28,7 +28,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section
+from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, publish_image, update_doc_section
 from fcu.estimation.eskf import Eskf
 from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec
 from gcs_tools.report import plot_tracking
@@ -178,7 +178,9 @@ def main(argv: list[str] | None = None) -> int:
             f"| IMU predict | {r['us_per_predict']:.1f} µs |",
             f"| GNSS update (beyond a predict) | {r['us_per_gnss_update']:.1f} µs |",
             "",
-            f"Errors over the whole flight after arming. Plots: `out/estimator/{images[0].name}`.",
+            "Errors over the whole flight after arming, estimate minus truth:",
+            "",
+            f"![estimate minus truth]({publish_image(images[0])})",
         ]))
     if args.json:
         print_json(result)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, update_doc_section
+from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, publish_image, update_doc_section
 from gcs_tools.report import plot_tracking, write_summary
 from sitl.scenarios import DeliveryConfig, fly_path
 
@@ -78,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
             "|---|---|---|---|---|",
             *[f"| {a} | {r[a]:.4f} | {m[a]:.4f} | {pp[a]:.3f} | {pp[a] / max(r[a], 1e-9):.1f}× |" for a in "xyz"],
             "",
-            f"Path flown in {result['path_s']} s at ≤ 1 m/s; plots: `out/tracking/{tag}_path.png`, "
-            f"`out/tracking/{tag}_error.png`.",
+            f"Path flown in {result['path_s']} s at ≤ 1 m/s.",
+            "",
+            *[f"![{img.stem}]({publish_image(img)})" for img in images],
         ]))
     if args.json:
         print_json(result)
