@@ -6,6 +6,8 @@ import os
 import tempfile
 from pathlib import Path
 
+DEFAULT_MODE = 0o644  # rw-r--r--, as an ordinary new file under the usual umask 022
+
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to a temporary file beside ``path``, flush it to disk, then rename it over ``path``."""
@@ -13,6 +15,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        # mkstemp makes the file private (0600); give it the mode a plain write would have.
+        mode = path.stat().st_mode & 0o777 if path.exists() else DEFAULT_MODE
+        os.chmod(tmp, mode)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
