@@ -225,6 +225,8 @@ class Copter:
         self.log.declare("MOT", ("m1", "m2", "m3", "m4", "sat"))
         self.log.declare("BAT", ("volt", "curr", "mah"))
         self.log.declare("MODE", ("mode", "armed", "flying"))
+        self.log.declare("ARM", ("mode", "q1", "q2", "q3", "q4", "ref1", "ref2", "ref3", "ref4", "payload_kg",
+                                 "grip_state"))
 
     # ---------------------------------------------------------------- the loop
     def tick(self) -> None:
@@ -450,6 +452,10 @@ class Copter:
         if self.battery is not None:
             b = self.battery
             self.log.write("BAT", (now, b.voltage_v, b.current_a, b.consumed_mah))
+        if self.arm_out is not None:
+            st = self.arm_out.status
+            self.log.write("ARM", (now, int(st.mode), *st.q_rad, *st.q_ref_rad, self.payload_kg,
+                                   int(self.gripper.state)))
 
     def _task_param_save(self) -> None:
         if self._params_dirty:

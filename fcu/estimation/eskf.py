@@ -44,7 +44,8 @@ Measurements
   (real) sensitivity to tilt errors — see :func:`_heading_jacobian_body`.
 
 Updates use the Joseph form [Solà §6.1], then injection and the reset with its attitude
-Jacobian G = I - [½δθ]× [Solà §6.2-6.3.1]. Innovation gates are in ArduPilot's
+Jacobian G = I - [½δθ]× [Solà §6.2-6.3.1]; Joseph form and reset are applied together, as
+one congruence that exploits the sparsity of H (see ``Eskf._apply_update``). Innovation gates are in ArduPilot's
 convention: the parameter is the gate in standard deviations × 100 (500 = 5σ); test
 ratio = innovation² / (gate² · S), a group is rejected when its largest ratio exceeds 1.
 
@@ -79,7 +80,6 @@ from fcu.geometry import (
     is_finite3,
     quat_conj,
     quat_from_euler,
-    quat_from_rotvec,
     quat_mul,
     quat_normalize,
     quat_rotate,
@@ -162,7 +162,6 @@ MAX_VARIANCES = np.array(
 MIN_VARIANCE = 1e-14  # floor on every diagonal element, state units²
 MIN_EIGENVALUE = 1e-14  # eigenvalue floor when P has to be repaired
 _MAX_VARIANCES_LIST: list[float] = MAX_VARIANCES.tolist()  # for the per-update range test in floats
-_MIN_VARIANCES_LIST: list[float] = [MIN_VARIANCE] * N_STATES
 
 # Arming thresholds (σ from P)
 ARM_MAX_POS_STD_M = 1.0
@@ -202,12 +201,14 @@ _F_IDX = np.array(
 # Flat indices of the process-noise entries: diagonal (15), then position-velocity cross terms (6).
 _Q_IDX = np.array([_flat(i, i) for i in range(N_STATES)]
                   + [_flat(i, i + 3) for i in range(3)] + [_flat(i + 3, i) for i in range(3)])
-# Flat indices of the off-diagonal entries of the reset Jacobian G = I - [½δθ]× (attitude block),
-# in the order _inject lists them.
-_G_IDX = np.array([_flat(6, 7), _flat(6, 8), _flat(7, 6), _flat(7, 8), _flat(8, 6), _flat(8, 7)])
-_ATT = slice(IDX_ATT, IDX_ATT + 3)
-_NE = slice(0, 2)
+# Measurement-update layout (see Eskf._apply_update): blockdiag(P, R), with R for up to
+# _MAX_ROWS rows at once.
+_MAX_ROWS = 6  # GNSS position and velocity
+_N_AUG = N_STATES + _MAX_ROWS
+_AUX_DIAG = np.array([(N_STATES + j) * (_N_AUG + 1) for j in range(_MAX_ROWS)])  # flat R diagonal
+_ATT_ROWS_KEY = "attitude"  # layout key of the compass update (h on the attitude states)
 _lt = operator.lt
+_sqrt, _sin, _cos = math.sqrt, math.sin, math.cos  # module-level names: no attribute lookup per call
 
 
 # --------------------------------------------------------------------------------------
@@ -395,14 +396,17 @@ def strapdown_step(p: Vec3, v: Vec3, q: Quat, w: Vec3, f: Vec3, dt: float) -> tu
     az = mz + qw * tz + (qx * ty - qy * tx)
     gz = az + GRAVITY_M_S2
     hdt2 = hd * dt
-    p = (p[0] + v[0] * dt + ax * hdt2, p[1] + v[1] * dt + ay * hdt2, p[2] + v[2] * dt + gz * hdt2)
-    v = (v[0] + ax * dt, v[1] + ay * dt, v[2] + gz * dt)
+    px, py, pz = p
+    vx, vy, vz = v
+    p = (px + vx * dt + ax * hdt2, py + vy * dt + ay * hdt2, pz + vz * dt + gz * hdt2)
+    v = (vx + ax * dt, vy + ay * dt, vz + gz * dt)
     # q ⊗ Exp(w dt)
     rx, ry, rz = wx * dt, wy * dt, wz * dt
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    angle = _sqrt(rx * rx + ry * ry + rz * rz)
     if angle > 1e-9:
-        dw = math.cos(0.5 * angle)
-        k = math.sin(0.5 * angle) / angle
+        half = 0.5 * angle
+        dw = _cos(half)
+        k = _sin(half) / angle
     else:
         dw, k = 1.0, 0.5
     dx, dy, dz = rx * k, ry * k, rz * k
@@ -410,7 +414,7 @@ def strapdown_step(p: Vec3, v: Vec3, q: Quat, w: Vec3, f: Vec3, dt: float) -> tu
     nx = qw * dx + qx * dw + qy * dz - qz * dy
     ny = qw * dy - qx * dz + qy * dw + qz * dx
     nz = qw * dz + qx * dy - qy * dx + qz * dw
-    n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    n = 1.0 / _sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
     return p, v, (nw * n, nx * n, ny * n, nz * n), (ax, ay, az)
 
 
@@ -434,23 +438,30 @@ def _transition_values(q0: Quat, q1: Quat, dv_ned: Vec3 | list[float], T: float)
     Unrolled float arithmetic: it runs at 100 Hz and, in CPython, one list of scalar
     expressions costs a third of the same values built with comprehensions and helper calls
     (numpy is slower still at this size). The rotation matrices are those of
-    :func:`fcu.geometry.quat_to_dcm`, written out.
+    :func:`fcu.geometry.quat_to_dcm` and the product that of quat_mul, written out.
     """
-    w, x, y, z = q0  # R0 = R(q0)
-    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    w, x, y, z = q1  # R1 = R(q1)
-    a00, a01, a02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    a10, a11, a12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    a20, a21, a22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    w, x, y, z = quat_mul(quat_conj(q0), q1)  # body rotation over the interval; ΔR = R(q0* ⊗ q1)
+    w0, x0, y0, z0 = q0  # R0 = R(q0)
+    r00, r01, r02 = 1 - 2 * (y0 * y0 + z0 * z0), 2 * (x0 * y0 - w0 * z0), 2 * (x0 * z0 + w0 * y0)
+    r10, r11, r12 = 2 * (x0 * y0 + w0 * z0), 1 - 2 * (x0 * x0 + z0 * z0), 2 * (y0 * z0 - w0 * x0)
+    r20, r21, r22 = 2 * (x0 * z0 - w0 * y0), 2 * (y0 * z0 + w0 * x0), 1 - 2 * (x0 * x0 + y0 * y0)
+    w1, x1, y1, z1 = q1  # R1 = R(q1)
+    a00, a01, a02 = 1 - 2 * (y1 * y1 + z1 * z1), 2 * (x1 * y1 - w1 * z1), 2 * (x1 * z1 + w1 * y1)
+    a10, a11, a12 = 2 * (x1 * y1 + w1 * z1), 1 - 2 * (x1 * x1 + z1 * z1), 2 * (y1 * z1 - w1 * x1)
+    a20, a21, a22 = 2 * (x1 * z1 - w1 * y1), 2 * (y1 * z1 + w1 * x1), 1 - 2 * (x1 * x1 + y1 * y1)
+    # q0* ⊗ q1, the body rotation over the interval; ΔR = R(q0* ⊗ q1)
+    w = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
+    x = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
+    y = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
+    z = w0 * z1 - x0 * y1 + y0 * x1 - z0 * w1
     dvx, dvy, dvz = dv_ned
     # F_vθ[:, j] = -(Δv × R0[:, j])
     f0, f1, f2 = dvz * r10 - dvy * r20, dvz * r11 - dvy * r21, dvz * r12 - dvy * r22
     f3, f4, f5 = dvx * r20 - dvz * r00, dvx * r21 - dvz * r01, dvx * r22 - dvz * r02
     f6, f7, f8 = dvy * r00 - dvx * r10, dvy * r01 - dvx * r11, dvy * r02 - dvx * r12
     hT = 0.5 * T
+    c_pg = -hT * T / 3.0  # F_pg = -⅙T²·F_vθ
+    c_vg = -hT  # F_vg = -½T·F_vθ, F_va = -½T·(R0+R1)
+    c_pa = -T * T / 6.0  # F_pa = -⅙T²·(2R0+R1)
     # F_θg off-diagonal: ½T·[Δθ]× with Δθ ≈ 2·vec(q0* ⊗ q1), sign-fixed to the short rotation
     s = T if w >= 0.0 else -T
     ax, ay, az = x * s, y * s, z * s
@@ -458,17 +469,15 @@ def _transition_values(q0: Quat, q1: Quat, dv_ned: Vec3 | list[float], T: float)
         T, T, T, -T, -T, -T,  # F_pv, F_θg diagonals
         f0 * hT, f1 * hT, f2 * hT, f3 * hT, f4 * hT, f5 * hT, f6 * hT, f7 * hT, f8 * hT,  # F_pθ
         f0, f1, f2, f3, f4, f5, f6, f7, f8,  # F_vθ
-        -f0 * hT * T / 3.0, -f1 * hT * T / 3.0, -f2 * hT * T / 3.0,  # F_pg
-        -f3 * hT * T / 3.0, -f4 * hT * T / 3.0, -f5 * hT * T / 3.0,
-        -f6 * hT * T / 3.0, -f7 * hT * T / 3.0, -f8 * hT * T / 3.0,
-        -f0 * hT, -f1 * hT, -f2 * hT, -f3 * hT, -f4 * hT, -f5 * hT, -f6 * hT, -f7 * hT, -f8 * hT,  # F_vg
+        f0 * c_pg, f1 * c_pg, f2 * c_pg, f3 * c_pg, f4 * c_pg, f5 * c_pg, f6 * c_pg, f7 * c_pg, f8 * c_pg,
+        f0 * c_vg, f1 * c_vg, f2 * c_vg, f3 * c_vg, f4 * c_vg, f5 * c_vg, f6 * c_vg, f7 * c_vg, f8 * c_vg,
         # attitude varies ~linearly over T: ∫R dt ≈ T(R0+R1)/2, ∫(T-t)R dt ≈ T²(2R0+R1)/6
-        -(2.0 * r00 + a00) * T * T / 6.0, -(2.0 * r01 + a01) * T * T / 6.0, -(2.0 * r02 + a02) * T * T / 6.0,
-        -(2.0 * r10 + a10) * T * T / 6.0, -(2.0 * r11 + a11) * T * T / 6.0, -(2.0 * r12 + a12) * T * T / 6.0,
-        -(2.0 * r20 + a20) * T * T / 6.0, -(2.0 * r21 + a21) * T * T / 6.0, -(2.0 * r22 + a22) * T * T / 6.0,
-        -(r00 + a00) * hT, -(r01 + a01) * hT, -(r02 + a02) * hT,  # F_va
-        -(r10 + a10) * hT, -(r11 + a11) * hT, -(r12 + a12) * hT,
-        -(r20 + a20) * hT, -(r21 + a21) * hT, -(r22 + a22) * hT,
+        (r00 + r00 + a00) * c_pa, (r01 + r01 + a01) * c_pa, (r02 + r02 + a02) * c_pa,  # F_pa
+        (r10 + r10 + a10) * c_pa, (r11 + r11 + a11) * c_pa, (r12 + r12 + a12) * c_pa,
+        (r20 + r20 + a20) * c_pa, (r21 + r21 + a21) * c_pa, (r22 + r22 + a22) * c_pa,
+        (r00 + a00) * c_vg, (r01 + a01) * c_vg, (r02 + a02) * c_vg,  # F_va
+        (r10 + a10) * c_vg, (r11 + a11) * c_vg, (r12 + a12) * c_vg,
+        (r20 + a20) * c_vg, (r21 + a21) * c_vg, (r22 + a22) * c_vg,
         # F_θθ = ΔRᵀ
         1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
         2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x),
@@ -484,15 +493,75 @@ def _noise_sigma(reported: float, floor: float) -> float:
     return floor
 
 
-def _state_index(idx: list[int]) -> slice | np.ndarray:
-    """A list of state indices as a slice when contiguous (a view, no copy), else an index array."""
-    if idx == list(range(idx[0], idx[0] + len(idx))):
+def _state_index(idx: tuple[int, ...]) -> slice | np.ndarray:
+    """State indices as a slice when contiguous (indexing gives a view, no copy), else an index array."""
+    if not idx:
+        return slice(0, 0)
+    if idx == tuple(range(idx[0], idx[0] + len(idx))):
         return slice(idx[0], idx[0] + len(idx))
     return np.array(idx)
 
 
-def _heading_jacobian_body(q: Quat, m_ned: Vec3, declination: float) -> np.ndarray:
-    """∂y/∂δθ (3,) of the compass heading innovation y = dec - atan2(m_E, m_N), m = R(q)·m_body.
+@dataclass(frozen=True, slots=True)
+class _UpdateLayout:
+    """Work arrays of one kind of measurement update (see :meth:`Eskf._apply_update`).
+
+    ``bt`` is Bᵀ ((_N_AUG, 15)), [I; 0] except the rows ``rows``, which every update of this
+    kind overwrites (their flat indices: ``flat_idx``); ``states`` indexes the measured states.
+    """
+
+    bt: np.ndarray
+    bt_flat: np.ndarray
+    flat_idx: np.ndarray
+    states: slice | np.ndarray
+
+    @staticmethod
+    def make(rows: list[int], states: tuple[int, ...]) -> _UpdateLayout:
+        bt = np.zeros((_N_AUG, N_STATES))
+        bt[:N_STATES] = _EYE15
+        flat_idx = np.array([r * N_STATES + c for r in rows for c in range(N_STATES)])
+        return _UpdateLayout(bt, bt.reshape(-1), flat_idx, _state_index(states))
+
+
+def _g_transpose_att_rows(G3: tuple[Vec3, Vec3, Vec3]) -> list[float]:
+    """Rows 6..8 of Gᵀ (45 floats) for the reset Jacobian with attitude block G3."""
+    z6 = [0.0] * 6
+    return [*z6, G3[0][0], G3[1][0], G3[2][0], *z6, *z6, G3[0][1], G3[1][1], G3[2][1], *z6,
+            *z6, G3[0][2], G3[1][2], G3[2][2], *z6]
+
+
+def _quat_mul_exp(q: Quat, rx: float, ry: float, rz: float) -> Quat:
+    """normalize(q ⊗ Exp(r)) for a rotation vector r (rad): fcu.geometry's quat_from_rotvec,
+    quat_mul and quat_normalize written out (same arithmetic), one call instead of four."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-9:
+        dw, dx, dy, dz = quat_normalize((1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz))
+    else:
+        s = math.sin(0.5 * angle) / angle
+        dw, dx, dy, dz = math.cos(0.5 * angle), rx * s, ry * s, rz * s
+    qw, qx, qy, qz = q
+    return quat_normalize((qw * dw - qx * dx - qy * dy - qz * dz,
+                           qw * dx + qx * dw + qy * dz - qz * dy,
+                           qw * dy - qx * dz + qy * dw + qz * dx,
+                           qw * dz + qx * dy - qy * dx + qz * dw))
+
+
+def _reset_att_block(d: list[float]) -> tuple[Vec3, Vec3, Vec3]:
+    """G_θθ = I - [½δθ]×, the attitude block of the reset Jacobian for the correction d [Solà §6.3.1]."""
+    hx, hy, hz = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]
+    return (1.0, hz, -hy), (-hz, 1.0, hx), (hy, -hx, 1.0)
+
+
+def _reset_column(G3: tuple[Vec3, Vec3, Vec3], k: list[float]) -> list[float]:
+    """G k for a column k (15 floats): G is the identity outside its attitude block G3."""
+    k6, k7, k8 = k[6], k[7], k[8]
+    g0, g1, g2 = G3
+    return [*k[:6], g0[0] * k6 + g0[1] * k7 + g0[2] * k8, g1[0] * k6 + g1[1] * k7 + g1[2] * k8,
+            g2[0] * k6 + g2[1] * k7 + g2[2] * k8, *k[9:]]
+
+
+def _heading_jacobian_body(q: Quat, m_ned: Vec3, declination: float) -> Vec3:
+    """∂y/∂δθ (3 floats) of the compass heading innovation y = dec - atan2(m_E, m_N), m = R(q)·m_body.
 
     The heading is computed with the *estimated* attitude, so it depends on the tilt error
     as well as the yaw error. With R_true = Exp(δφ) R (world-frame error δφ = R δθ) the
@@ -507,10 +576,10 @@ def _heading_jacobian_body(q: Quat, m_ned: Vec3, declination: float) -> np.ndarr
     """
     ratio = m_ned[2] / math.hypot(m_ned[0], m_ned[1])  # tan(inclination)
     hx, hy = -ratio * math.cos(declination), -ratio * math.sin(declination)
-    r = quat_to_dcm(q)
-    return np.array((hx * r[0][0] + hy * r[1][0] + r[2][0],
-                     hx * r[0][1] + hy * r[1][1] + r[2][1],
-                     hx * r[0][2] + hy * r[1][2] + r[2][2]))
+    w, x, y, z = q  # R(q) as in fcu.geometry.quat_to_dcm, written out
+    return (hx * (1 - 2 * (y * y + z * z)) + hy * (2 * (x * y + w * z)) + 2 * (x * z - w * y),
+            hx * (2 * (x * y - w * z)) + hy * (1 - 2 * (x * x + z * z)) + 2 * (y * z + w * x),
+            hx * (2 * (x * z + w * y)) + hy * (2 * (y * z - w * x)) + (1 - 2 * (x * x + y * y)))
 
 
 def _mag_yaw(roll: float, pitch: float, field_frd: Vec3, declination: float) -> tuple[float, float]:
@@ -557,14 +626,14 @@ class Eskf:
         self._q: Quat = (1.0, 0.0, 0.0, 0.0)
         self._bg: Vec3 = _ZERO3
         self._ba: Vec3 = _ZERO3
-        self._P = np.zeros((N_STATES, N_STATES))
-        # Work arrays, so that no 15x15 array is allocated per update: the transition matrix and
-        # the reset Jacobian (identity except for the entries written each time), two scratch
-        # matrices, and the process noise cached for its interval and noise parameters.
+        self._P = np.zeros((N_STATES, N_STATES))  # always updated in place
+        self._Paug = np.zeros((_N_AUG, _N_AUG))  # ½·blockdiag(P, R) for the measurement update
+        self._Paug_P = self._Paug[:N_STATES, :N_STATES]
+        self._layouts: dict[tuple[int, ...] | str, _UpdateLayout] = {}
+        # Work arrays: the transition matrix (identity except for the entries written each
+        # time) and the process noise, cached for its interval and noise parameters.
         self._F = _EYE15.copy()
-        self._G = _EYE15.copy()
-        self._work_a = np.empty((N_STATES, N_STATES))
-        self._work_b = np.empty((N_STATES, N_STATES))
+        self._F_flat = self._F.reshape(-1)
         self._Q = np.zeros((N_STATES, N_STATES))
         self._Q_key: tuple[float, ...] = ()
         # covariance-prediction accumulators
@@ -573,7 +642,9 @@ class Eskf:
         self._acc_dv = [0.0, 0.0, 0.0]
         self._acc_q0: Quat = self._q
         # queues
-        self._imu_buf: deque[tuple[int, Vec3, Vec3, float]] = deque()
+        # IMU samples waiting for the horizon, each with the output predictor's state after it:
+        # (t_us, gyro, accel, dt_s, output position - cp, output velocity - cv, output attitude)
+        self._imu_buf: deque[tuple[int, Vec3, Vec3, float, Vec3, Vec3, Quat]] = deque()
         self._gnss_q: deque[GnssSample] = deque()
         self._baro_q: deque[BaroSample] = deque()
         self._mag_q: deque[MagSample] = deque()
@@ -601,7 +672,6 @@ class Eskf:
         self._cp: Vec3 = _ZERO3  # running sum of position corrections applied to the output history, m
         self._cv: Vec3 = _ZERO3  # same for velocity, m/s
         self._att_corr: Vec3 = _ZERO3  # world-frame rotation applied at the next output step, rad
-        self._out_hist: deque[tuple[int, Vec3, Vec3, Quat]] = deque(maxlen=IMU_BUFFER_MAX + 8)
         self._state = VehicleState(0, _ZERO3, _ZERO3, _ZERO3, (1.0, 0.0, 0.0, 0.0), _ZERO3, valid=False)
 
     # ---------------------------------------------------------------- public API
@@ -620,11 +690,11 @@ class Eskf:
         if not self._aligned:
             self._align_step(t, gyro, accel)
             return self._state
-        self._imu_buf.append(sample)
-        bg, ba = self._bg, self._ba
-        w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
-        f = (accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2])
-        a_sf = self._output_step(t, w, f, dt)
+        bgx, bgy, bgz = self._bg
+        bax, bay, baz = self._ba
+        w = (gyro[0] - bgx, gyro[1] - bgy, gyro[2] - bgz)
+        f = (accel[0] - bax, accel[1] - bay, accel[2] - baz)
+        a_sf = self._output_step(t, gyro, accel, w, f, dt)
         self._advance_filter(t)
         # positional: a NamedTuple built with a keyword argument costs noticeably more per tick
         self._state = VehicleState(t, self._po, self._vo, (a_sf[0], a_sf[1], a_sf[2] + GRAVITY_M_S2),
@@ -709,7 +779,7 @@ class Eskf:
     # ---------------------------------------------------------------- input guards
     def _check_imu(self, imu: ImuSample) -> tuple[int, Vec3, Vec3, float] | None:
         """Validated (t_us, gyro, accel, dt_s), or None (counted) for a sample to ignore."""
-        t_us, g, a, dt_us = imu
+        t_us, g, a, dt_us = imu.t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, imu.dt_us
         isfinite = math.isfinite
         if not (isfinite(g[0]) and isfinite(g[1]) and isfinite(g[2])
                 and isfinite(a[0]) and isfinite(a[1]) and isfinite(a[2])):
@@ -861,50 +931,59 @@ class Eskf:
         P[6:9, 6:9] = 0.5 * (P_att + P_att.T)  # exactly symmetric (the sparse updates assume it)
         P[9:12, 9:12] = _I3 * INIT_GYRO_BIAS_STD_RAD_S**2
         P[12:15, 12:15] = _I3 * INIT_ACCEL_BIAS_STD_M_S2**2
-        self._P = P
+        self._P[...] = P
         self._acc_q0 = self._q
         self._po, self._vo, self._qo = self._p, self._v, self._q
         self._cp = self._cv = self._att_corr = _ZERO3
-        self._out_hist.clear()
         self._aligned = True
 
     # ---------------------------------------------------------------- prediction
-    def _output_step(self, t: int, w: Vec3, f: Vec3, dt: float) -> Vec3:
-        """Integrate the present-time output state; store it in the history. Returns NED specific force."""
+    def _output_step(self, t: int, gyro: Vec3, accel: Vec3, w: Vec3, f: Vec3, dt: float) -> Vec3:
+        """Integrate the present-time output state; buffer the sample with it. Returns NED specific force."""
         qo = self._qo
         ac = self._att_corr
         if ac is not _ZERO3:  # small world-frame correction rotation: Exp(c) ≈ (1, c/2), renormalised below
-            qo = quat_mul((1.0, 0.5 * ac[0], 0.5 * ac[1], 0.5 * ac[2]), qo)
+            # quat_mul((1, c/2), qo), written out
+            cx, cy, cz = 0.5 * ac[0], 0.5 * ac[1], 0.5 * ac[2]
+            qw, qx, qy, qz = qo
+            qo = (qw - cx * qx - cy * qy - cz * qz, qx + cx * qw + cy * qz - cz * qy,
+                  qy - cx * qz + cy * qw + cz * qx, qz + cx * qy - cy * qx + cz * qw)
             self._att_corr = _ZERO3
         po, vo, qo, a_sf = strapdown_step(self._po, self._vo, qo, w, f, dt)
         self._po, self._vo, self._qo = po, vo, qo
-        cp, cv = self._cp, self._cv
-        self._out_hist.append((t, (po[0] - cp[0], po[1] - cp[1], po[2] - cp[2]),
-                               (vo[0] - cv[0], vo[1] - cv[1], vo[2] - cv[2]), qo))
+        cpx, cpy, cpz = self._cp
+        cvx, cvy, cvz = self._cv
+        self._imu_buf.append((t, gyro, accel, dt, (po[0] - cpx, po[1] - cpy, po[2] - cpz),
+                              (vo[0] - cvx, vo[1] - cvy, vo[2] - cvz), qo))
         return a_sf
 
     def _advance_filter(self, t_now: int) -> None:
         """Run the filter over buffered IMU samples up to the horizon t_now - EK3_GPS_DELAY."""
-        horizon = t_now - int(self.params.gps_delay_ms) * 1000
+        prm = self.params
+        delay_ms = int(prm.gps_delay_ms)
+        horizon = t_now - delay_ms * 1000
+        tau_s, delay_s = 0.01 * prm.tau_output, delay_ms * 1e-3  # output tracking time constants, s
         buf = self._imu_buf
         while buf and (buf[0][0] <= horizon or len(buf) > IMU_BUFFER_MAX):
-            if buf[0][0] > horizon:
+            t, gyro, accel, dt, _, _, _ = buf[0]
+            if t > horizon:
                 self.counters.imu_buffer_overflow += 1
-            t, gyro, accel, dt = buf.popleft()
             self._predict(t, gyro, accel, dt)
             self._fuse_due()
-            self._track_output(t, dt)
+            # popped only now: a yaw reset during the fusion rotates the buffered output attitudes
+            self._track_output(buf.popleft(), tau_s, delay_s)
 
     def _predict(self, t: int, gyro: Vec3, accel: Vec3, dt: float) -> None:
         """Nominal-state step with one IMU sample; covariance every EK3_COV_DIV samples."""
-        bg, ba = self._bg, self._ba
-        w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
-        f = (accel[0] - ba[0], accel[1] - ba[1], accel[2] - ba[2])
-        self._p, self._v, self._q, a_sf = strapdown_step(self._p, self._v, self._q, w, f, dt)
+        bgx, bgy, bgz = self._bg
+        bax, bay, baz = self._ba
+        w = (gyro[0] - bgx, gyro[1] - bgy, gyro[2] - bgz)
+        f = (accel[0] - bax, accel[1] - bay, accel[2] - baz)
+        self._p, self._v, self._q, (ax, ay, az) = strapdown_step(self._p, self._v, self._q, w, f, dt)
         acc = self._acc_dv
-        acc[0] += a_sf[0] * dt
-        acc[1] += a_sf[1] * dt
-        acc[2] += a_sf[2] * dt
+        acc[0] += ax * dt
+        acc[1] += ay * dt
+        acc[2] += az * dt
         self._acc_T += dt
         self._acc_n += 1
         self._t = t
@@ -915,15 +994,15 @@ class Eskf:
         """P ← F P Fᵀ + Q over the accumulated interval T (F from :func:`error_transition`).
 
         F is dense-multiplied: at 15x15 one BLAS product costs about one numpy call, less than
-        any block-sparse form built from slices. F and the products live in preallocated arrays.
+        any block-sparse form built from slices. F lives in a work array (identity except the
+        entries written here), Q is cached (:meth:`_process_noise`).
         """
         T = self._acc_T
         if self._acc_n == 0 or T <= 0.0:
             return
-        F, P, FP, A = self._F, self._P, self._work_a, self._work_b
-        F.reshape(-1)[_F_IDX] = _transition_values(self._acc_q0, self._q, self._acc_dv, T)
-        np.matmul(F, P, out=FP)
-        np.matmul(FP, F.T, out=A)
+        F, P = self._F, self._P
+        self._F_flat[_F_IDX] = _transition_values(self._acc_q0, self._q, self._acc_dv, T)
+        A = F.dot(P).dot(F.T)
         A += self._process_noise(T)
         np.add(A, A.T, out=P)  # symmetrise
         P *= 0.5
@@ -963,9 +1042,9 @@ class Eskf:
         """
         P = self._P
         # The range test in floats: one conversion and two C-level loops beat four numpy calls.
-        # (A NaN fails both comparisons.)
+        # (A NaN fails the first; only then is min() free of NaNs.)
         dl = P.diagonal().tolist()
-        if not (all(map(_lt, _MIN_VARIANCES_LIST, dl)) and all(map(_lt, dl, _MAX_VARIANCES_LIST))):
+        if not (all(map(_lt, dl, _MAX_VARIANCES_LIST)) and min(dl) > MIN_VARIANCE):
             d = P.diagonal()
             if not np.all(np.isfinite(P)) or np.any(d <= 0.0):
                 self._repair_covariance()
@@ -986,29 +1065,32 @@ class Eskf:
         P = self._P
         if not np.all(np.isfinite(P)):
             d = np.where(np.isfinite(P.diagonal()), np.abs(P.diagonal()), MAX_VARIANCES)
-            self._P = np.diag(np.clip(d, MIN_VARIANCE, MAX_VARIANCES))
+            P[...] = np.diag(np.clip(d, MIN_VARIANCE, MAX_VARIANCES))
             return
         vals, vecs = np.linalg.eigh(0.5 * (P + P.T))
-        P = (vecs * np.maximum(vals, MIN_EIGENVALUE)) @ vecs.T
-        self._P = 0.5 * (P + P.T)
+        R = (vecs * np.maximum(vals, MIN_EIGENVALUE)) @ vecs.T
+        P[...] = 0.5 * (R + R.T)
 
     # ---------------------------------------------------------------- output tracking
-    def _track_output(self, t: int, dt: float) -> None:
-        """Pull the output predictor toward the filter, comparing both at the horizon time t."""
-        hist = self._out_hist
-        while hist and hist[0][0] < t:
-            hist.popleft()
-        if not hist or hist[0][0] != t:
-            return
-        _, pr, vr, qh = hist[0]
-        cp, cv, p, v = self._cp, self._cv, self._p, self._v
-        gain = min(1.0, dt / (0.01 * self.params.tau_output))
+    def _track_output(self, sample: tuple[int, Vec3, Vec3, float, Vec3, Vec3, Quat], tau_s: float,
+                      delay_s: float) -> None:
+        """Pull the output predictor toward the filter, comparing both at the horizon (the IMU
+        sample just processed, with the output state stored after it). tau_s: EK3_TAU_OUTPUT,
+        delay_s: EK3_GPS_DELAY, both in s."""
+        _, _, _, dt, (rx, ry, rz), (sx, sy, sz), qh = sample
+        cpx, cpy, cpz = self._cp
+        cvx, cvy, cvz = self._cv
+        px, py, pz = self._p
+        vx, vy, vz = self._v
+        gain = dt / tau_s
+        if gain > 1.0:
+            gain = 1.0
         # _shift_output by dp, dv, written out (this runs at the IMU rate)
-        dpx, dpy, dpz = (p[0] - pr[0] - cp[0]) * gain, (p[1] - pr[1] - cp[1]) * gain, (p[2] - pr[2] - cp[2]) * gain
-        dvx, dvy, dvz = (v[0] - vr[0] - cv[0]) * gain, (v[1] - vr[1] - cv[1]) * gain, (v[2] - vr[2] - cv[2]) * gain
+        dpx, dpy, dpz = (px - rx - cpx) * gain, (py - ry - cpy) * gain, (pz - rz - cpz) * gain
+        dvx, dvy, dvz = (vx - sx - cvx) * gain, (vy - sy - cvy) * gain, (vz - sz - cvz) * gain
         po, vo = self._po, self._vo
-        self._cp = (cp[0] + dpx, cp[1] + dpy, cp[2] + dpz)
-        self._cv = (cv[0] + dvx, cv[1] + dvy, cv[2] + dvz)
+        self._cp = (cpx + dpx, cpy + dpy, cpz + dpz)
+        self._cv = (cvx + dvx, cvy + dvy, cvz + dvz)
         self._po = (po[0] + dpx, po[1] + dpy, po[2] + dpz)
         self._vo = (vo[0] + dvx, vo[1] + dvy, vo[2] + dvz)
         # World-frame attitude error q ⊗ q_hist*, as a rotation vector ≈ 2·vec (sign-fixed to w ≥ 0):
@@ -1016,7 +1098,7 @@ class Eskf:
         w0, x0, y0, z0 = self._q
         w1, x1, y1, z1 = qh
         ew = w0 * w1 + x0 * x1 + y0 * y1 + z0 * z1
-        k = 2.0 * OUTPUT_ATT_GAIN / max(int(self.params.gps_delay_ms) * 1e-3, dt) * dt
+        k = 2.0 * OUTPUT_ATT_GAIN / (delay_s if delay_s >= dt else dt) * dt
         if ew < 0.0:
             k = -k
         self._att_corr = ((-w0 * x1 + x0 * w1 - y0 * z1 + z0 * y1) * k,
@@ -1049,14 +1131,19 @@ class Eskf:
                 if t - sample.t_us > MEAS_MAX_LATE_US:
                     self.counters.meas_stale += 1
                     continue
-                self._predict_covariance()
+                if self._acc_n:
+                    self._predict_covariance()
                 if best is gq:
                     self._fuse_gnss(sample)
                 elif best is bq:
                     self._fuse_baro(sample)
                 else:
                     self._fuse_mag(sample)
-            self._next_meas_us = min((q[0].t_us for q in (gq, bq, mq) if q), default=_NEVER_US)
+            nxt = _NEVER_US
+            for q in (gq, bq, mq):
+                if q and q[0].t_us < nxt:
+                    nxt = q[0].t_us
+            self._next_meas_us = nxt
         if self._aided:
             if t - self._last_gnss_rx > AID_LOSS_TIMEOUT_US:
                 self._aided = False
@@ -1066,64 +1153,126 @@ class Eskf:
             self._last_const_pos = t
             self._predict_covariance()
             hp = self._const_pos_hold
-            self._fuse_selected(_NE, [CONST_POS_NOISE_M**2] * 2, [hp[0] - self._p[0], hp[1] - self._p[1]])
+            self._fuse_selected((0, 1), [CONST_POS_NOISE_M**2] * 2, [hp[0] - self._p[0], hp[1] - self._p[1]])
 
-    # Measurement updates exploit H's sparsity (every row here touches one state, or the three
-    # attitude states for the compass): with u = P Hᵀ, the Joseph form [Solà §6.1]
-    #   P⁺ = (I - KH) P (I - KH)ᵀ + K R Kᵀ = P - K Uᵀ - U Kᵀ + K S Kᵀ,  S = H P Hᵀ + R,
-    # is O(n²·m) with outer products instead of three dense 15x15 products. It keeps the
-    # Joseph form's property that P⁺ is the covariance of the gain actually used (first-order
-    # insensitive to rounding in K). :func:`joseph_update` is the dense reference; the tests
-    # check these against it.
-    def _fuse_scalar(self, u: np.ndarray, s: float, y: float, check_pd: bool = False) -> bool:
-        """Scalar update from u = P hᵀ (15,), s = h P hᵀ + r and innovation y; inject and reset."""
-        k = u / s
-        # P⁺ = P - k uᵀ - u kᵀ + s k kᵀ = P + M + Mᵀ with M = k (½ s k - u)ᵀ
-        return self._commit(k * y, np.multiply.outer(k, (0.5 * s) * k - u), check_pd)
+    # Measurement update. The Joseph form [Solà §6.1] and the reset of [Solà §6.3.1] are applied
+    # as one congruence,
+    #   P⁺ = G [(I - KH) P (I - KH)ᵀ + K R Kᵀ] Gᵀ = Bᵀᵀ·blockdiag(P, R)·Bᵀ,   Bᵀ = [(G(I - KH))ᵀ; (GK)ᵀ],
+    # then symmetrised: two BLAS products, whatever the number of rows. Every H here is sparse
+    # (each row is ±1 on one state, or the compass row on the three attitude states), and G is
+    # the identity outside the attitude block, so Bᵀ differs from [I; 0] only in a few rows;
+    # those are computed in floats and written in one indexed store. In CPython each numpy
+    # call costs about as much as its 15x15 arithmetic, and far more when cold in the SITL,
+    # so the update is arranged to make few of them. :func:`joseph_update` is the dense
+    # reference the tests compare this with. P is kept exactly symmetric (every write
+    # symmetrises or is symmetric), so its rows serve as the columns P Hᵀ.
+    def _fuse_attitude_row(self, hb: Vec3, u: list[float], s: float, y: float, var: float) -> bool:
+        """Scalar update with h non-zero on the attitude states only (h[6:9] = hb).
 
-    def _fuse_selected(self, idx: slice | np.ndarray, var: list[float], y: list[float],
+        u = P hᵀ (15 floats), s = h P hᵀ + var, y the innovation.
+        """
+        inv_s = 1.0 / s
+        k = [x * inv_s for x in u]
+        d = [x * y for x in k]
+        G3 = _reset_att_block(d)
+        gk = _reset_column(G3, k)
+        # rows 6..8 of Bᵀ: Gᵀ - hᵀ (Gk)ᵀ (Gᵀ is non-zero there only in columns 6..8); row 15: (Gk)ᵀ
+        rows = [nh * x for nh in (-hb[0], -hb[1], -hb[2]) for x in gk]
+        (g00, g01, g02), (g10, g11, g12), (g20, g21, g22) = G3
+        rows[6] += g00
+        rows[7] += g10
+        rows[8] += g20
+        rows[21] += g01
+        rows[22] += g11
+        rows[23] += g21
+        rows[36] += g02
+        rows[37] += g12
+        rows[38] += g22
+        rows += gk
+        return self._apply_update(self._layout(_ATT_ROWS_KEY), rows, (var,), d, False)
+
+    def _fuse_selected(self, idx: tuple[int, ...], var: list[float], y: list[float],
                        check_pd: bool = False) -> bool:
         """Update with H = rows of the identity (the states ``idx``), R = diag(var), innovation y."""
-        U = self._P[:, idx]  # P Hᵀ (15, m)
-        S = U[idx] + np.diag(var)
-        K = U @ np.linalg.inv(S)
-        # P⁺ = P - K Uᵀ - U Kᵀ + K S Kᵀ = P + X + Xᵀ with X = K (½ S Kᵀ - Uᵀ), S symmetric
-        return self._commit(K @ np.array(y), K @ (0.5 * (S @ K.T) - U.T), check_pd)
+        P = self._P
+        layout = self._layout(idx)
+        m = len(idx)
+        if m == 1:  # scalar: no inverse
+            i = idx[0]
+            inv_s = 1.0 / (float(P[i, i]) + var[0])
+            k = [x * inv_s for x in P[i].tolist()]  # P eᵢ / s (P symmetric: row = column)
+            kt = [k]
+            d = [x * y[0] for x in k]
+        else:
+            rows_p = P[layout.states]  # H P (m, 15)
+            pick = operator.itemgetter(*idx)
+            S = [[*pick(row)] for row in rows_p.tolist()]  # H P Hᵀ
+            for a in range(m):
+                S[a][a] += var[a]
+            Kt = np.linalg.inv(S).dot(rows_p)  # Kᵀ = S⁻¹ H P (S symmetric)
+            kt = Kt.tolist()
+            d = np.dot(y, Kt).tolist()
+        G3 = _reset_att_block(d)
+        # rows idx of Bᵀ: eᵢ - (Gk_j)ᵀ; rows 6..8: Gᵀ; rows 15..: (Gk_j)ᵀ
+        gks = [_reset_column(G3, kj) for kj in kt]
+        rows: list[float] = []
+        for i, gk in zip(idx, gks, strict=True):
+            row = [-x for x in gk]
+            row[i] += 1.0
+            rows += row
+        rows += _g_transpose_att_rows(G3)
+        for gk in gks:
+            rows += gk
+        return self._apply_update(layout, rows, var, d, check_pd)
 
-    def _commit(self, dx: np.ndarray, X: np.ndarray, check_pd: bool) -> bool:
-        """P ← P + X + Xᵀ, then injection and reset; False (nothing changed) if not finite."""
-        A = self._work_a
-        np.add(X, X.T, out=A)
-        A += self._P
-        d = dx.tolist()
+    def _layout(self, key: tuple[int, ...] | str) -> _UpdateLayout:
+        """The work arrays of an update on the states ``key`` (measured directly), or the compass's."""
+        layout = self._layouts.get(key)
+        if layout is None:
+            if key == _ATT_ROWS_KEY:
+                layout = _UpdateLayout.make([6, 7, 8, N_STATES], ())
+            else:
+                assert isinstance(key, tuple) and not set(key) & {6, 7, 8}, key
+                layout = _UpdateLayout.make([*key, 6, 7, 8, *range(N_STATES, N_STATES + len(key))], key)
+            self._layouts[key] = layout
+        return layout
+
+    def _apply_update(self, layout: _UpdateLayout, rows: list[float], var: tuple[float, ...] | list[float],
+                      d: list[float], check_pd: bool) -> bool:
+        """P⁺ = sym(Bᵀᵀ blockdiag(P, R) Bᵀ), then injection; False (nothing changed) if not finite.
+
+        ``rows``: the values of the rows of Bᵀ that ``layout`` names; var: R's diagonal; d: δx.
+        The symmetrisation's ½ is applied to blockdiag(P, R) on the way in (exact: a power of 2).
+        R entries left from an update with more rows meet zero rows of this layout's Bᵀ.
+        """
+        layout.bt_flat[layout.flat_idx] = rows
+        Bt = layout.bt
+        Paug = self._Paug
+        P = self._P
+        np.multiply(P, 0.5, out=self._Paug_P)
+        if len(var) == 1:
+            Paug[N_STATES, N_STATES] = 0.5 * var[0]
+        else:
+            Paug.reshape(-1)[_AUX_DIAG[: len(var)]] = [0.5 * x for x in var]
+        C = Bt.T.dot(Paug).dot(Bt)
         # One reduction each: a sum is finite only if every element is (NaN/inf propagate).
-        if not (math.isfinite(sum(d)) and math.isfinite(float(A.sum()))):
+        if not (math.isfinite(sum(d)) and math.isfinite(float(C.sum()))):
             self.counters.bad_updates += 1
             return False
-        self._inject(d, A)
+        self._inject(d)
+        np.add(C, C.T, out=P)  # ½(C + Cᵀ) of the unhalved product
         self._condition_covariance(check_pd)
         return True
 
-    def _inject(self, d: list[float], P_post: np.ndarray) -> None:
-        """x ← x ⊕ δx [Solà §6.2], then P ← G P_post Gᵀ with G_θθ = I - [½δθ]× [Solà §6.3.1], symmetrised.
-
-        G differs from the identity in six entries; the congruence is two dense products in
-        work arrays (cheaper in numpy than slicing out the attitude rows and columns).
-        """
+    def _inject(self, d: list[float]) -> None:
+        """x ← x ⊕ δx [Solà §6.2] (the covariance reset is part of :meth:`_apply_update`)."""
         p, v, bg, ba = self._p, self._v, self._bg, self._ba
         self._p = (p[0] + d[0], p[1] + d[1], p[2] + d[2])
         self._v = (v[0] + d[3], v[1] + d[4], v[2] + d[5])
-        self._q = quat_normalize(quat_mul(self._q, quat_from_rotvec((d[6], d[7], d[8]))))
+        self._q = _quat_mul_exp(self._q, d[6], d[7], d[8])
         self._bg = (bg[0] + d[9], bg[1] + d[10], bg[2] + d[11])
         self._ba = (ba[0] + d[12], ba[1] + d[13], ba[2] + d[14])
         self._acc_q0 = self._q
-        hx, hy, hz = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]
-        G, GP, P = self._G, self._work_b, self._P
-        G.reshape(-1)[_G_IDX] = (hz, -hy, -hz, hx, hy, -hx)
-        np.matmul(G, P_post, out=GP)
-        np.matmul(GP, G.T, out=P_post)
-        np.add(P_post, P_post.T, out=P)
-        P *= 0.5
 
     def _fuse_gnss(self, s: GnssSample) -> None:
         """GNSS position (NE, and D with GPS height) and velocity (NED), gated per group."""
@@ -1175,16 +1324,15 @@ class Eskf:
             idx += vel_idx
             var += vel_var
             innov += y_vel
-        if idx:
-            if self._fuse_selected(_state_index(idx), var, innov, check_pd=True):
-                if pos_ok:
-                    c.gnss_pos_fused += 1
-                    self._last_pos_fuse = s.t_us
-                    if use_hgt:
-                        self._last_hgt_fuse = s.t_us
-                if vel_ok:
-                    c.gnss_vel_fused += 1
-                    self._last_vel_fuse = s.t_us
+        if idx and self._fuse_selected(tuple(idx), var, innov, check_pd=True):
+            if pos_ok:
+                c.gnss_pos_fused += 1
+                self._last_pos_fuse = s.t_us
+                if use_hgt:
+                    self._last_hgt_fuse = s.t_us
+            if vel_ok:
+                c.gnss_vel_fused += 1
+                self._last_vel_fuse = s.t_us
         if not pos_ok:
             c.gnss_pos_rejected += 1
         if not vel_ok:
@@ -1239,8 +1387,8 @@ class Eskf:
                 self._reset_height(-s.alt_m, var, s.t_us)
             return
         self._hgt_rej_start = None
-        # h = -e_D: P hᵀ = -P[:, 2], h P hᵀ = P_DD
-        if self._fuse_scalar(-self._P[:, 2], float(self._P[2, 2]) + var, y):
+        # as a measurement of p_D = -alt (H = e_D, innovation -y): the same update
+        if self._fuse_selected((2,), [var], [-y]):
             self.counters.hgt_fused += 1
             self._last_hgt_fuse = s.t_us
 
@@ -1272,14 +1420,17 @@ class Eskf:
         # Innovation = measured yaw - estimated yaw = declination - heading of the rotated field.
         y = wrap_pi(prm.mag_declination - math.atan2(m_w[1], m_w[0]))
         var = (prm.mag_noise / h) ** 2
-        u = self._P[:, _ATT] @ Hb  # P hᵀ, h non-zero on the attitude states only
-        S = float(Hb @ u[_ATT]) + var
+        # u = P hᵀ from the attitude rows (P is symmetric), h non-zero on the attitude states only
+        h0, h1, h2 = Hb
+        r6, r7, r8 = self._P[6:9].tolist()
+        u = [h0 * a + h1 * b + h2 * c for a, b, c in zip(r6, r7, r8, strict=True)]
+        S = h0 * u[6] + h1 * u[7] + h2 * u[8] + var
         ratio = y * y / ((0.01 * prm.mag_gate) ** 2 * S)
         self._mag_ratio = ratio
         if ratio > 1.0:
             self.counters.mag_rejected += 1
             return
-        if self._fuse_scalar(u, S, y):
+        if self._fuse_attitude_row(Hb, u, S, y, var):
             self.counters.mag_fused += 1
 
     def _reset_yaw(self, s: MagSample) -> None:
@@ -1301,8 +1452,10 @@ class Eskf:
         P_att = R.T @ np.diag((P_world[0, 0], P_world[1, 1], yaw_std**2)) @ R
         P[6:9, 6:9] = 0.5 * (P_att + P_att.T)  # exactly symmetric (the sparse updates assume it)
         self._qo = quat_mul(q_delta, self._qo)
-        self._out_hist = deque(((th, ph, vh, quat_mul(q_delta, qh)) for th, ph, vh, qh in self._out_hist),
-                               maxlen=self._out_hist.maxlen)
+        buf = self._imu_buf  # rotate the output attitudes stored with the buffered samples, in place
+        rotated = [(t, g, a, dt, p, v, quat_mul(q_delta, qh)) for t, g, a, dt, p, v, qh in buf]
+        buf.clear()
+        buf.extend(rotated)
         self._yaw_aligned = True
         self.counters.yaw_resets += 1
 

@@ -82,3 +82,15 @@ def test_delivery_path_regression():
     assert rms["x"] < 0.005 and rms["y"] < 0.005 and rms["z"] < 0.004, rms
     assert max(rec.max_abs().values()) < 0.03
     assert sum(rec.scored) > 20 * 400  # the path really was flown
+
+
+def test_speedup_paces_simulated_time_against_the_wall_clock():
+    import time
+
+    s = Simulation(SimConfig(sensors=False, speedup=2.0))
+    try:
+        t0 = time.perf_counter()
+        s.run_for(0.6)
+        assert time.perf_counter() - t0 >= 0.25  # 0.6 s at 2x takes 0.3 s of wall time, never less
+    finally:
+        s.close()

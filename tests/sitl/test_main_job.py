@@ -22,4 +22,5 @@ def test_delivery_mission_main_job(tmp_path, capsys):
     assert max(result["rms_m"].values()) < 0.05
     for name in ("summary.md", "flight_log.csv", "delivery_path.png", "delivery_error.png"):
         assert (out / name).stat().st_size > 0
-    assert "FMT,PSC" in (out / "flight_log.csv").read_text()
+    log = (out / "flight_log.csv").read_text()
+    assert "FMT,PSC" in log and "FMT,ARM" in log and "\nARM," in log
