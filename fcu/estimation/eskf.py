@@ -207,6 +207,7 @@ _MAX_ROWS = 6  # GNSS position and velocity
 _N_AUG = N_STATES + _MAX_ROWS
 _AUX_DIAG = np.array([(N_STATES + j) * (_N_AUG + 1) for j in range(_MAX_ROWS)])  # flat R diagonal
 _ATT_ROWS_KEY = "attitude"  # layout key of the compass update (h on the attitude states)
+_ATT_BLOCK_IDX = np.array([_flat(6 + i, 6 + j) for i in range(3) for j in range(3)])  # flat, row-major
 _lt = operator.lt
 _sqrt, _sin, _cos = math.sqrt, math.sin, math.cos  # module-level names: no attribute lookup per call
 
@@ -507,20 +508,26 @@ class _UpdateLayout:
     """Work arrays of one kind of measurement update (see :meth:`Eskf._apply_update`).
 
     ``bt`` is Bᵀ ((_N_AUG, 15)), [I; 0] except the rows ``rows``, which every update of this
-    kind overwrites (their flat indices: ``flat_idx``); ``states`` indexes the measured states.
+    kind overwrites (their flat indices: ``flat_idx``). For an update of the states ``states``
+    (m of them): ``aux`` is the view of rows 15..15+m (where (GK)ᵀ goes) and ``eye_rows`` the
+    rows ``states`` of the identity.
     """
 
     bt: np.ndarray
     bt_flat: np.ndarray
     flat_idx: np.ndarray
     states: slice | np.ndarray
+    aux: np.ndarray
+    eye_rows: np.ndarray
 
     @staticmethod
     def make(rows: list[int], states: tuple[int, ...]) -> _UpdateLayout:
         bt = np.zeros((_N_AUG, N_STATES))
         bt[:N_STATES] = _EYE15
         flat_idx = np.array([r * N_STATES + c for r in rows for c in range(N_STATES)])
-        return _UpdateLayout(bt, bt.reshape(-1), flat_idx, _state_index(states))
+        index = _state_index(states)
+        return _UpdateLayout(bt, bt.reshape(-1), flat_idx, index, bt[N_STATES:N_STATES + len(states)],
+                             _EYE15[index])
 
 
 def _g_transpose_att_rows(G3: tuple[Vec3, Vec3, Vec3]) -> list[float]:
@@ -630,6 +637,8 @@ class Eskf:
         self._Paug = np.zeros((_N_AUG, _N_AUG))  # ½·blockdiag(P, R) for the measurement update
         self._Paug_P = self._Paug[:N_STATES, :N_STATES]
         self._layouts: dict[tuple[int, ...] | str, _UpdateLayout] = {}
+        self._G = _EYE15.copy()  # reset Jacobian (identity outside the attitude block)
+        self._G_flat = self._G.reshape(-1)
         # Work arrays: the transition matrix (identity except for the entries written each
         # time) and the process noise, cached for its interval and noise parameters.
         self._F = _EYE15.copy()
@@ -1189,7 +1198,9 @@ class Eskf:
         rows[37] += g12
         rows[38] += g22
         rows += gk
-        return self._apply_update(self._layout(_ATT_ROWS_KEY), rows, (var,), d, False)
+        layout = self._layout(_ATT_ROWS_KEY)
+        layout.bt_flat[layout.flat_idx] = rows
+        return self._apply_update(layout, (var,), d, False)
 
     def _fuse_selected(self, idx: tuple[int, ...], var: list[float], y: list[float],
                        check_pd: bool = False) -> bool:
@@ -1197,33 +1208,33 @@ class Eskf:
         P = self._P
         layout = self._layout(idx)
         m = len(idx)
-        if m == 1:  # scalar: no inverse
+        # Bᵀ: rows idx eᵢ - (G kᵢ)ᵀ, rows 6..8 those of Gᵀ, rows 15.. (G kᵢ)ᵀ
+        if m == 1:  # scalar: no inverse, Bᵀ's 75 changed entries from floats
             i = idx[0]
             inv_s = 1.0 / (float(P[i, i]) + var[0])
             k = [x * inv_s for x in P[i].tolist()]  # P eᵢ / s (P symmetric: row = column)
-            kt = [k]
             d = [x * y[0] for x in k]
-        else:
+            G3 = _reset_att_block(d)
+            gk = _reset_column(G3, k)
+            row = [-x for x in gk]
+            row[i] += 1.0
+            layout.bt_flat[layout.flat_idx] = [*row, *_g_transpose_att_rows(G3), *gk]
+        else:  # m rows: Bᵀ with array operations (m·15 entries would be too many floats)
             rows_p = P[layout.states]  # H P (m, 15)
             pick = operator.itemgetter(*idx)
             S = [[*pick(row)] for row in rows_p.tolist()]  # H P Hᵀ
             for a in range(m):
                 S[a][a] += var[a]
             Kt = np.linalg.inv(S).dot(rows_p)  # Kᵀ = S⁻¹ H P (S symmetric)
-            kt = Kt.tolist()
             d = np.dot(y, Kt).tolist()
-        G3 = _reset_att_block(d)
-        # rows idx of Bᵀ: eᵢ - (Gk_j)ᵀ; rows 6..8: Gᵀ; rows 15..: (Gk_j)ᵀ
-        gks = [_reset_column(G3, kj) for kj in kt]
-        rows: list[float] = []
-        for i, gk in zip(idx, gks, strict=True):
-            row = [-x for x in gk]
-            row[i] += 1.0
-            rows += row
-        rows += _g_transpose_att_rows(G3)
-        for gk in gks:
-            rows += gk
-        return self._apply_update(layout, rows, var, d, check_pd)
+            G3 = _reset_att_block(d)
+            G = self._G
+            self._G_flat[_ATT_BLOCK_IDX] = [*G3[0], *G3[1], *G3[2]]
+            np.dot(Kt, G.T, out=layout.aux)  # (G K)ᵀ
+            bt = layout.bt
+            bt[layout.states] = layout.eye_rows - layout.aux
+            bt[IDX_ATT:IDX_ATT + 3] = G.T[IDX_ATT:IDX_ATT + 3]
+        return self._apply_update(layout, var, d, check_pd)
 
     def _layout(self, key: tuple[int, ...] | str) -> _UpdateLayout:
         """The work arrays of an update on the states ``key`` (measured directly), or the compass's."""
@@ -1237,15 +1248,14 @@ class Eskf:
             self._layouts[key] = layout
         return layout
 
-    def _apply_update(self, layout: _UpdateLayout, rows: list[float], var: tuple[float, ...] | list[float],
-                      d: list[float], check_pd: bool) -> bool:
+    def _apply_update(self, layout: _UpdateLayout, var: tuple[float, ...] | list[float], d: list[float],
+                      check_pd: bool) -> bool:
         """P⁺ = sym(Bᵀᵀ blockdiag(P, R) Bᵀ), then injection; False (nothing changed) if not finite.
 
-        ``rows``: the values of the rows of Bᵀ that ``layout`` names; var: R's diagonal; d: δx.
+        ``layout.bt`` holds this update's Bᵀ; var: R's diagonal; d: δx (15 floats).
         The symmetrisation's ½ is applied to blockdiag(P, R) on the way in (exact: a power of 2).
         R entries left from an update with more rows meet zero rows of this layout's Bᵀ.
         """
-        layout.bt_flat[layout.flat_idx] = rows
         Bt = layout.bt
         Paug = self._Paug
         P = self._P

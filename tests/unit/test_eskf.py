@@ -665,3 +665,111 @@ def test_parameters_are_read_live() -> None:
     simulate(truth, Sensors(), params, seed=4, on_tick=hook)
     assert counts["before"] == 0
     assert counts["after"] - counts["before"] > 10
+
+
+# --------------------------------------------------------------------------------------
+# The optimised covariance paths against their dense references
+# --------------------------------------------------------------------------------------
+# Typical variances (m², (m/s)², rad², (rad/s)², (m/s²)²): inside the conditioning limits.
+_SIGMA_SQ = np.array([1.0] * 3 + [0.1] * 3 + [1e-3] * 3 + [1e-5] * 3 + [1e-3] * 3)
+
+
+def _random_covariance(rng: np.random.Generator) -> np.ndarray:
+    """Dense SPD 15x15 with correlations up to ~0.5 and the variances of _SIGMA_SQ."""
+    A = rng.standard_normal((15, 15))
+    C = A @ A.T + 15.0 * np.eye(15)
+    d = 1.0 / np.sqrt(np.diag(C))
+    D = np.sqrt(_SIGMA_SQ)
+    P = (d[:, None] * C * d) * D[:, None] * D
+    return 0.5 * (P + P.T)
+
+
+def _filter_with(P: np.ndarray, rng: np.random.Generator) -> Eskf:
+    est = Eskf(EkfParams(mag_declination=DECLINATION_RAD))
+    est._p, est._v = tuple(rng.standard_normal(3).tolist()), tuple(rng.standard_normal(3).tolist())
+    est._q = quat_normalize(tuple(rng.standard_normal(4).tolist()))
+    est._bg, est._ba = tuple((1e-3 * rng.standard_normal(3)).tolist()), tuple((1e-2 * rng.standard_normal(3)).tolist())
+    est._P[...] = P
+    return est
+
+
+def _dense_update(est: Eskf, H: np.ndarray, R: np.ndarray, y: np.ndarray) -> tuple[NominalTuple, np.ndarray]:
+    """Reference: dense Joseph update, injection, then the reset G P Gᵀ (G = I - [½δθ]×), symmetrised."""
+    dx, P_post = joseph_update(est._P.copy(), H, R, y)
+    x = _boxplus((est._p, est._v, est._q, est._bg, est._ba), dx)
+    G = np.eye(15)
+    G[6:9, 6:9] -= 0.5 * np.array(((0.0, -dx[8], dx[7]), (dx[8], 0.0, -dx[6]), (-dx[7], dx[6], 0.0)))
+    P_ref = G @ P_post @ G.T
+    return x, 0.5 * (P_ref + P_ref.T)
+
+
+def _assert_update_matches(est: Eskf, x_ref: NominalTuple, P_ref: np.ndarray) -> None:
+    for got, want in zip((est._p, est._v, est._q, est._bg, est._ba), x_ref, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(est._P, P_ref, rtol=0, atol=1e-13 * np.abs(P_ref).max())
+    assert np.array_equal(est._P, est._P.T)  # kept exactly symmetric
+
+
+@pytest.mark.parametrize("idx", [(0, 1, 2, 3, 4, 5), (0, 1, 3, 4, 5), (3, 4, 5), (0, 1), (2,)])
+def test_selected_state_update_matches_dense_joseph_and_reset(idx: tuple[int, ...]) -> None:
+    """GNSS (all position/velocity subsets), constant-position and height updates."""
+    rng = np.random.default_rng(100 + len(idx))
+    for _ in range(5):
+        est = _filter_with(_random_covariance(rng), rng)
+        var = (0.01 + 0.1 * rng.random(len(idx))).tolist()
+        y = (0.3 * rng.standard_normal(len(idx))).tolist()
+        H = np.zeros((len(idx), 15))
+        H[range(len(idx)), idx] = 1.0
+        x_ref, P_ref = _dense_update(est, H, np.diag(var), np.array(y))
+        assert est._fuse_selected(idx, var, y, check_pd=True)
+        _assert_update_matches(est, x_ref, P_ref)
+
+
+def test_compass_update_matches_dense_joseph_and_reset() -> None:
+    rng = np.random.default_rng(200)
+    for _ in range(10):
+        est = _filter_with(_random_covariance(rng), rng)
+        hb = tuple(rng.standard_normal(3).tolist())
+        var, y = 0.01 * (1.0 + rng.random()), 0.05 * float(rng.standard_normal())
+        H = np.zeros((1, 15))
+        H[0, 6:9] = hb
+        x_ref, P_ref = _dense_update(est, H, np.array(((var,),)), np.array((y,)))
+        u = (est._P @ H[0]).tolist()
+        assert est._fuse_attitude_row(hb, u, float(H[0] @ est._P @ H[0]) + var, y, var)
+        _assert_update_matches(est, x_ref, P_ref)
+
+
+def test_covariance_prediction_matches_dense_reference() -> None:
+    """P ← F P Fᵀ + Q with F = error_transition, Q the integrated noise densities, symmetrised."""
+    rng = np.random.default_rng(300)
+    prm = EkfParams()
+    for T in (0.01, 0.0025, 0.0075):
+        est = _filter_with(_random_covariance(rng), rng)
+        q0 = est._q
+        q1 = quat_normalize(quat_mul(q0, quat_from_rotvec(tuple((0.02 * rng.standard_normal(3)).tolist()))))
+        dv = (0.1 * rng.standard_normal(3)).tolist()
+        est._acc_q0, est._q, est._acc_dv, est._acc_T, est._acc_n = q0, q1, list(dv), T, 4
+        F = error_transition(q0, q1, dv, T)
+        qa = prm.accel_noise**2
+        Q = np.diag([qa * T**3 / 3] * 3 + [qa * T] * 3 + [prm.gyro_noise**2 * T] * 3
+                    + [prm.gyro_bias_noise**2 * T] * 3 + [prm.accel_bias_noise**2 * T] * 3)
+        Q[range(3), range(3, 6)] = Q[range(3, 6), range(3)] = qa * T * T / 2
+        P_ref = F @ est._P @ F.T + Q
+        est._predict_covariance()
+        np.testing.assert_allclose(est._P, 0.5 * (P_ref + P_ref.T), rtol=0, atol=1e-14 * np.abs(P_ref).max())
+        assert np.array_equal(est._P, est._P.T)
+
+
+def test_covariance_is_exactly_symmetric_through_a_flight() -> None:
+    """The updates read P's rows as its columns: every path (prediction, GNSS, baro, compass,
+    resets) must leave P exactly symmetric."""
+    truth = moving_truth(400, 12.0)
+    sensors = Sensors(gnss_outages=((6.0, 7.0),), mag_outages=((0.0, 2.0),))
+
+    def hook(t_s: float, est: Eskf, state: VehicleState) -> None:
+        assert np.array_equal(est._P, est._P.T)
+
+    run = simulate(truth, sensors, EkfParams(mag_declination=DECLINATION_RAD), seed=41, on_tick=hook,
+                   every_s=0.0025)
+    c = run.est.counters
+    assert c.yaw_resets == 1 and c.gnss_pos_fused > 50 and c.hgt_fused > 300 and c.mag_fused > 300
