@@ -12,6 +12,7 @@ the last stdout line and updates docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -108,24 +109,32 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (≥ 60 for the record)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=5, help="plain runs to take the median of")
     ap.add_argument("--estimator", default="eskf", choices=("eskf", "truth"))
     ap.add_argument("--vehicle", default="rigid", choices=("rigid", "arm"),
                     help="rigid: arm and package as one block (the flying core); arm: the articulated arm")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args(argv)
-    rtf, sim_s = plain_run(args.seconds, args.seed, args.estimator, args.vehicle)
+    # The machine is a shared VM whose speed wanders by ±15 % between runs: report the
+    # median of several plain runs, and the spread.
+    runs = [plain_run(args.seconds, args.seed, args.estimator, args.vehicle) for _ in range(args.repeat)]
+    rtfs = sorted(r for r, _ in runs)
+    rtf, sim_s = statistics.median(rtfs), runs[0][1]
     detail = timed_run(args.seconds, args.seed, args.estimator, args.vehicle)
     table = detail.pop("table")
-    result = {"rtf": round(rtf, 2), "physics_hz": 1000, "fcu_hz": 400, "sim_s": round(sim_s, 1),
+    result = {"rtf": round(rtf, 2), "rtf_min": round(rtfs[0], 2), "rtf_max": round(rtfs[-1], 2),
+              "runs": args.repeat, "physics_hz": 1000, "fcu_hz": 400, "sim_s": round(sim_s, 1),
               "estimator": args.estimator, "vehicle": args.vehicle, **detail}
     if not args.no_doc:
         update_doc_section(f"rtf:{args.vehicle}:{args.estimator}", "\n".join([
             f"## Real-time factor: {args.vehicle} vehicle, {args.estimator} estimator (full stack, one process)",
             "",
             f"`python bench/rtf.py --vehicle {args.vehicle} --estimator {args.estimator} --json` ({machine_note()}): "
-            f"**{result['rtf']}× real time** over {result['sim_s']} s of simulated flight (physics 1 kHz, FCU 400 Hz, "
-            "IMU/GNSS/baro/mag/battery on).",
+            f"**{result['rtf']}× real time** (median of {result['runs']} runs, "
+            f"{result['rtf_min']}–{result['rtf_max']}) "
+            f"over {result['sim_s']} s of simulated flight each (physics 1 kHz, FCU 400 Hz, IMU/GNSS/baro/mag/battery "
+            "on): take-off, a 10 m square at 2 m/s, landing.",
             "",
             f"- FCU tick: {result['us_per_fcu_tick']} µs; physics step (PyBullet + rotors + drag): "
             f"{result['us_per_physics_step']} µs; sensors: {result['us_sensors_per_physics_step']} µs per "
