@@ -29,6 +29,9 @@ from sitl.frames import enu_to_ned, flu_to_frd, pb_quat_to_ned_frd
 from sitl.vehicle_urdf import asset_path
 
 
+_CULL_HYSTERESIS_M = 0.2  # switch back on 0.2 m lower than off, so hovering at the line does not toggle
+
+
 @dataclass(frozen=True, slots=True)
 class PhysicsConfig:
     """Simulation settings: step (µs), start pose (ENU, m; yaw rad), payload, wind (ENU, m/s), GUI."""
@@ -42,6 +45,11 @@ class PhysicsConfig:
     wind_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
     gui: bool = False
     solver_iterations: int = 10
+    # Collision culling: while the body origin is higher than this above the ground, the
+    # vehicle's links cannot touch anything in this world (a ground plane and a package
+    # resting on it), so their collision detection is switched off; it costs Bullet about
+    # 7 µs a step even with no contact. None keeps it always on (worlds with obstacles).
+    cull_collisions_above_m: float | None = 2.0
 
 
 class QuadPhysics:
@@ -96,6 +104,9 @@ class QuadPhysics:
         # object just before PyBullet steps (apply forces) and just after (read state).
         self.pre_step_hooks: list = []
         self.post_step_hooks: list = []
+        self._links = list(range(-1, pb.getNumJoints(self.body, physicsClientId=c)))
+        self._colliding = True
+        self._cull_z = cfg.cull_collisions_above_m
 
     def close(self) -> None:
         if pb.isConnected(self.client):
@@ -172,8 +183,27 @@ class QuadPhysics:
         self.accel_enu = ((v1[0] - v0[0]) * inv, (v1[1] - v0[1]) * inv, (v1[2] - v0[2]) * inv)
         self.vel_enu = v1
         self._vel_prev = v1
+        cull = self._cull_z
+        if cull is not None:
+            z = self.pos_enu[2]
+            if self._colliding and z > cull + _CULL_HYSTERESIS_M:
+                self._set_collisions(False)
+            elif not self._colliding and z < cull:
+                self._set_collisions(True)
         for hook in self.post_step_hooks:
             hook(self)
+
+    def _set_collisions(self, on: bool) -> None:
+        """Switch collision detection of every link of the vehicle (default filter group/mask 1/-1)."""
+        c = self.client
+        group, mask = (1, -1) if on else (0, 0)
+        for link in self._links:
+            pb.setCollisionFilterGroupMask(self.body, link, group, mask, physicsClientId=c)
+        self._colliding = on
+
+    @property
+    def collisions_enabled(self) -> bool:
+        return self._colliding
 
     def truth(self) -> VehicleState:
         """The true state at the body origin in the FCU's frames (NED about the world origin, FRD).

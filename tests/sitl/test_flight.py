@@ -49,9 +49,11 @@ def test_take_off_hover_land_disarm(sim):
     sim.run_for(10.0)
     sim.observers.remove(watch)
     assert worst[0] < 0.05
+    assert not sim.physics.collisions_enabled  # culled 5 m up: nothing to touch
     c.land()
     assert sim.run_until(lambda: not c.armed, 30.0)
     assert sim.physics.truth().pos_ned_m[2] == pytest.approx(-sim.physics.rest_height_m, abs=0.02)
+    assert sim.physics.collisions_enabled  # back on for the landing: it stands on its gear
     assert any("Landed" in text for _, text in c.statustext)
     sim.run_for(1.0)
     assert max(sim.physics.omega) < 5.0  # rotors spun down after disarm (0.05 s lag)
