@@ -28,7 +28,6 @@ from sitl.airframe import M300, Airframe
 from sitl.frames import enu_to_ned, flu_to_frd, pb_quat_to_ned_frd
 from sitl.vehicle_urdf import asset_path
 
-
 _CULL_HYSTERESIS_M = 0.2  # switch back on 0.2 m lower than off, so hovering at the line does not toggle
 
 
