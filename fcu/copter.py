@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from fcu.arm.gripper import GripFeedback, Gripper, GripperParams, GripResult
+from fcu.arm.gripper import GripFeedback, Gripper, GripperParams, GripResult, GripState
 from fcu.arm.servo_manager import (
     ArmCommand,
     ArmCommandKind,
@@ -326,8 +326,9 @@ class Copter:
         self.controller.set_saturation(sat)
         self.motor_throttle = throttles
         lo, span = mot.pwm_min, mot.pwm_max - mot.pwm_min
-        u0, u1, u2, u3 = (0.0 if u < 0.0 else 1.0 if u > 1.0 else u for u in throttles)
-        pwm = (round(lo + span * u0), round(lo + span * u1), round(lo + span * u2), round(lo + span * u3))
+        u0, u1, u2, u3 = throttles
+        pwm = (round(lo + span * min(max(u0, 0.0), 1.0)), round(lo + span * min(max(u1, 0.0), 1.0)),
+               round(lo + span * min(max(u2, 0.0), 1.0)), round(lo + span * min(max(u3, 0.0), 1.0)))
         self.motor_pwm = pwm
         self.hal.write_motors(pwm)
 
@@ -390,6 +391,8 @@ class Copter:
                                SERVO_ARM_J1 + 3: pwm[3]})
 
     def _task_gripper(self) -> None:
+        if not self.grip_params.enable and self.payload_kg == 0.0 and self.gripper.state == GripState.IDLE:
+            return  # no gripper fitted: nothing to drive (its output stays at the boot value)
         now = self.hal.now_us()
         j = self.joints
         fb = None

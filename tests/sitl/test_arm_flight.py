@@ -99,6 +99,7 @@ def test_package_carried_through_a_2m_s_flight_with_turns_and_landed():
         c.land()
         sim.run_until(lambda: not c.armed, 60.0)
         assert sim.arm_sim.holding
+        assert {n: st.last_error for n, st in c.scheduler.stats().items() if st.errors} == {}
     finally:
         sim.close()
 

@@ -55,6 +55,7 @@ def test_take_off_hover_land_disarm(sim):
     assert sim.physics.truth().pos_ned_m[2] == pytest.approx(-sim.physics.rest_height_m, abs=0.02)
     assert sim.physics.collisions_enabled  # back on for the landing: it stands on its gear
     assert any("Landed" in text for _, text in c.statustext)
+    assert {name: st.errors for name, st in c.scheduler.stats().items() if st.errors} == {}
     sim.run_for(1.0)
     assert max(sim.physics.omega) < 5.0  # rotors spun down after disarm (0.05 s lag)
     assert sim.hal.motor_pwm == (1000,) * 4
@@ -84,6 +85,7 @@ def test_delivery_path_regression():
     assert rms["x"] < 0.005 and rms["y"] < 0.005 and rms["z"] < 0.004, rms
     assert max(rec.max_abs().values()) < 0.03
     assert sum(rec.scored) > 20 * 400  # the path really was flown
+    assert {n: st.last_error for n, st in s.fcu.scheduler.stats().items() if st.errors} == {}
 
 
 def test_speedup_paces_simulated_time_against_the_wall_clock():

@@ -15,6 +15,7 @@ def test_delivery_mission_main_job(tmp_path, capsys):
     printed = capsys.readouterr().out.splitlines()
     result = json.loads(printed[-2])
     assert result["landed_and_disarmed"] and result["package"]["released"]
+    assert not any("internal error" in t for t in result["statustext"]), result["statustext"]
     assert result["estimator"] == "eskf"
     # the package lies on the ground at the destination: path 1 ends 7 m east, 2 m north of home
     east, north, up = result["package"]["position_enu_m"]
