@@ -27,6 +27,7 @@ from fcu.control.controller import FlightController, PidCascade
 from fcu.control.mixer import (
     GROUND_IDLE,
     SHUT_DOWN,
+    SPOOLING_DOWN,
     SPOOLING_UP,
     THROTTLE_UNLIMITED,
     MotorParams,
@@ -300,9 +301,10 @@ class Copter:
     def _task_motors(self) -> None:
         dt = self.dt
         mot = self.mot
-        self.spool_state, self._spool_ramp = spool_step(self.spool_state, self.spool_desired, self._spool_ramp,
-                                                        dt, mot.spool_time)
         state = self.spool_state
+        if state != self.spool_desired or state in (SPOOLING_UP, SPOOLING_DOWN):
+            state, self._spool_ramp = spool_step(state, self.spool_desired, self._spool_ramp, dt, mot.spool_time)
+            self.spool_state = state
         if state == SHUT_DOWN:
             throttles = (0.0,) * 4
             sat = NO_SATURATION

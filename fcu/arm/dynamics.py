@@ -46,6 +46,7 @@ Per-tick functions use plain floats (3-tuples); matrices are tuples of rows.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -132,8 +133,13 @@ class PlanarCoefficients:
     h3: float
 
 
+@functools.lru_cache(maxsize=32)
 def coefficients(model: ArmInertia = DEFAULT_ARM, payload_kg: float = 0.0) -> PlanarCoefficients:
-    """Closed-form constants for ``model`` carrying ``payload_kg`` at the gripper."""
+    """Closed-form constants for ``model`` carrying ``payload_kg`` at the gripper.
+
+    Memoised: the model and payload change only with a parameter or a grasp, and the
+    arm task asks for them several times a tick.
+    """
     l1, l2, l3 = model.l1_m, model.l2_m, model.l3_m
     m1, m2, m3 = model.m1_kg, model.m2_kg, model.m3_kg
     mt = model.m_tip_kg + payload_kg
