@@ -98,3 +98,21 @@ def test_speedup_paces_simulated_time_against_the_wall_clock():
         assert time.perf_counter() - t0 >= 0.25  # 0.6 s at 2x takes 0.3 s of wall time, never less
     finally:
         s.close()
+
+
+def test_same_seed_same_flight_other_seed_other_noise():
+    def fly(seed):
+        s = Simulation(SimConfig(sensors=True, seed=seed))
+        try:
+            c = s.fcu
+            s.run_until(lambda: c.health().arm_ready, 10.0)
+            c.arm()
+            c.takeoff(2.0)
+            s.run_for(4.0)
+            return s.physics.truth().pos_ned_m, c.est.pos_ned_m
+        finally:
+            s.close()
+
+    a, b, other = fly(5), fly(5), fly(6)
+    assert a == b  # bit for bit
+    assert a != other
