@@ -8,6 +8,7 @@ slower housekeeping. Everything reaches the world through the HAL passed in.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -37,7 +38,7 @@ from fcu.control.mixer import (
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
-from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
+from fcu.estimation.interface import EKF_ATTITUDE, Estimator, EstimatorHealth, SensorInputs
 from fcu.estimation.truth import TruthEstimator
 from fcu.geometry import quat_rotate, quat_rotate_inv, quat_to_euler
 from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER, Hal
@@ -67,6 +68,8 @@ MAIN_RATE_HZ = 400
 POS_RATE_HZ = 100
 ARM_RATE_HZ = 100  # arm servo manager (smart-servo bus rate)
 ARM_FEEDBACK_TIMEOUT_US = 1_000_000
+STATUSTEXT_QUEUE = 100  # messages kept for the GCS; older ones are dropped, as a full radio queue would
+ESTIMATE_STALE_US = 100_000  # an estimate older than this is not flown on
 GRIP_OPEN_GAP_M = 0.10  # jaw opening above which the jaws count as open (jaw-switch feedback)
 _MAIN_PERIOD_S = 1.0 / MAIN_RATE_HZ
 EKF_TYPE_ESKF = 3
@@ -85,6 +88,11 @@ class SystemParams:
                                 "Disarm after this long armed on the ground without taking off (0 = never).")
     land_trigger_s: float = param("LAND_DET_TIME", 1.0, "s", 0.2, 5.0,
                                   "How long the landed conditions must hold before landing is declared.")
+    fs_ekf_thrust: float = param("FS_EKF_THRUST", 0.9, "", 0.5, 1.0,
+                                 "Collective thrust, as a fraction of hover thrust, while the estimate is lost in "
+                                 "flight (blind descent).")
+    fs_ekf_time: float = param("FS_EKF_TIME", 20.0, "s", 5.0, 120.0,
+                               "Longest blind descent; the motors stop after it (the vehicle is down or lost).")
 
 
 class CommandError(ValueError):
@@ -126,7 +134,7 @@ class Copter:
         self.estimator: Estimator = self._make_estimator()
         self.log = FlightLog()
         self._declare_log()
-        self.statustext: list[tuple[int, str]] = []
+        self.statustext: deque[tuple[int, str]] = deque(maxlen=STATUSTEXT_QUEUE)
 
         self.guided = GuidedMode()
         self.land_mode = LandMode(self.land_params)
@@ -142,6 +150,8 @@ class Copter:
         self._landed_since_us: int | None = None
         self._takeoff_pending: float | None = None
         self.land_maybe = False
+        self._est_failsafe = False
+        self._est_failsafe_us = 0
         self._taking_off = False
         self.arm_ff_enabled = True  # the benchmark compares with and without the coupling feed-forward
 
@@ -258,10 +268,40 @@ class Copter:
         inputs = SensorInputs(now, self._imu, self._gnss, self._baro, self._mag, self.hal.truth_state())
         self._gnss = self._baro = self._mag = None
         est = self.estimator.update(inputs)
-        if est.valid and not (math.isfinite(est.pos_ned_m[0]) and math.isfinite(est.att_q[0])):
+        # Every number of the state must be finite (a sum is, only when all its terms are).
+        if not math.isfinite(sum(est.pos_ned_m) + sum(est.vel_ned_m_s) + sum(est.accel_ned_m_s2) + sum(est.att_q)
+                             + sum(est.rate_frd_rad_s)):
             self.nonfinite_inputs += 1
-            return
-        self.est = est
+        else:
+            self.est = est
+        usable = self.est.valid and now - self.est.t_us <= ESTIMATE_STALE_US and bool(
+            self.estimator.health().flags & EKF_ATTITUDE)
+        if self.flying and not usable:
+            self._estimator_failsafe(now)
+        elif usable and self._est_failsafe:
+            self._est_failsafe = False
+            self.send_statustext("EKF failsafe cleared")
+            self.controller.reset()
+
+    def _estimator_failsafe(self, now: int) -> None:
+        """The state estimate is lost in flight (no attitude, or stale): descend blind.
+
+        With no attitude the loops cannot run; the motors then give a slightly sub-hover
+        collective (FS_EKF_THRUST of the hover thrust) with no torque, so that the vehicle
+        comes down instead of flying on its last command, and stop after FS_EKF_TIME. A
+        usable estimate ends it (the mode stays LAND). The full failsafe set (GCS, battery,
+        EKF variance, geofence) is a later issue.
+        """
+        if not self._est_failsafe:
+            self._est_failsafe = True
+            self._est_failsafe_us = now
+            self.send_statustext("EKF failsafe: estimate lost, descending")
+            if self.mode is not self.land_mode:
+                self.mode = self.land_mode
+                self.land_mode.enter(now, self.est, self._yaw())
+                self._log_mode()
+        elif now - self._est_failsafe_us > self.sys.fs_ekf_time * 1e6:
+            self.disarm(reason="EKF failsafe: blind descent ended", force=True)
 
     def _task_flight_mode(self) -> None:
         now = self.hal.now_us()
@@ -280,7 +320,8 @@ class Copter:
             self.ref = hold_setpoint(now, self.est.pos_ned_m, self._yaw())
 
     def _control_active(self) -> bool:
-        return self.armed and self.spool_state in (SPOOLING_UP, THROTTLE_UNLIMITED) and self.est.valid
+        return (self.armed and self.spool_state in (SPOOLING_UP, THROTTLE_UNLIMITED) and self.est.valid
+                and not self._est_failsafe)
 
     def _task_position(self) -> None:
         now = self.hal.now_us()
@@ -295,8 +336,15 @@ class Copter:
             self.rate_sp = self.controller.attitude(self.att_sp, self.est, self.dt)
 
     def _task_rate(self) -> None:
-        if self._control_active():
-            self.act_sp = self.controller.rate(self.rate_sp, self.est, self.dt, self.torque_ff_frd_nm)
+        if self._control_active() and not self._est_failsafe:
+            out = self.controller.rate(self.rate_sp, self.est, self.dt, self.torque_ff_frd_nm)
+            if math.isfinite(out.thrust_n + sum(out.torque_frd_nm)):
+                self.act_sp = out
+            else:  # hold the last good demand; the mixer never sees a non-finite number
+                self.nonfinite_inputs += 1
+        elif self._est_failsafe and self.armed:
+            weight = (self.psc.mass + self.payload_kg) * GRAVITY_M_S2
+            self.act_sp = ActuatorSetpoint(self.hal.now_us(), self.sys.fs_ekf_thrust * weight, (0.0, 0.0, 0.0))
 
     def _task_motors(self) -> None:
         dt = self.dt
@@ -357,12 +405,16 @@ class Copter:
                 self.nonfinite_inputs += 1
         if not self.arm_params.enable:
             self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+            self.controller.set_external_force((0.0, 0.0, 0.0))
             self.arm_out = None
             return
         j = self.joints
         if j is None or now - j.t_us > ARM_FEEDBACK_TIMEOUT_US:
             self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
             self.controller.set_external_force((0.0, 0.0, 0.0))
+            if self.arm_out is not None:
+                self.send_statustext("Arm: servo feedback lost")
+            self.arm_out = None  # nothing is known of the arm: arming and take-off are refused
             return
         if self.arm_mgr is None:
             self.arm_mgr = ArmServoManager(self.arm_params, now, j.q_rad)
@@ -485,6 +537,8 @@ class Copter:
         h = self.estimator.health()
         if not h.arm_ready:
             raise CommandError(f"PreArm: estimator not ready: {h.reason or 'unhealthy'}")
+        if self.mot.pwm_min >= self.mot.pwm_max:
+            raise CommandError("PreArm: MOT_PWM_MIN must be below MOT_PWM_MAX")
         self._arm_interlock("PreArm")
         if not self.est.valid:
             raise CommandError("PreArm: no valid state estimate")
@@ -586,10 +640,17 @@ class Copter:
         """GUIDED: fly through ``waypoints`` (NED) from the current reference, stopping at each."""
         if not self.flying or self.mode is not self.guided:
             raise CommandError("waypoints need GUIDED mode and a flying vehicle")
+        if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0.0):
+            raise CommandError(f"speed {speed_m_s} m/s must be a positive number")
+        if not waypoints:
+            raise CommandError("no waypoints given")
         now = self.hal.now_us()
         here = self.ref
-        start = Waypoint(here.pos_ned_m, here.yaw_rad, hold_start_s)
-        traj = Trajectory(start, waypoints, Limits.from_params(self.wpnav, speed_m_s), now)
+        try:
+            start = Waypoint(here.pos_ned_m, here.yaw_rad, hold_start_s)
+            traj = Trajectory(start, waypoints, Limits.from_params(self.wpnav, speed_m_s), now)
+        except ValueError as err:
+            raise CommandError(str(err)) from None
         self.guided.set_trajectory(traj)
         self._taking_off = False
         return traj

@@ -5,7 +5,7 @@ them in ``sitl/hal_sim.py``; a real board would implement them over its drivers.
 
 Contract:
 - ``now_us`` is the injected clock in integer microseconds; every timeout in the FCU
-  uses it, never a wall clock. ``cpu_time_ns`` is a cycle counter for profiling only.
+  uses it, never a wall clock. ``cpu_time_ns`` is a high-resolution counter for profiling only.
 - ``read_*`` return the newest sample that became available since the previous call,
   or ``None`` when there is none. They never block.
 - ``write_motors`` takes one PWM pulse width (µs) per motor, in motor-number order
@@ -43,7 +43,8 @@ class Hal(Protocol):
         ...
 
     def cpu_time_ns(self) -> int:
-        """A monotonic counter (integer ns, any origin), only for measuring task cost."""
+        """A monotonic high-resolution counter (integer ns, any origin; a board's cycle counter, the
+        SITL's perf_counter), only for measuring task cost, never for control."""
         ...
 
     def read_imu(self) -> ImuSample | None: ...

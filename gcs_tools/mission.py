@@ -79,7 +79,7 @@ def _items_from_wpl(path: Path) -> tuple[tuple[float, float, float] | None, list
     loader = mavwp.MAVWPLoader()
     try:
         loader.load(str(path))
-    except (mavwp.MAVWPError, ValueError) as err:
+    except (mavwp.MAVWPError, ValueError, OSError, UnicodeDecodeError) as err:
         raise MissionError(f"{path}: not a valid QGC WPL 110 file: {err}") from None
     items = [MissionItem(w.seq, w.frame, w.command, (w.param1, w.param2, w.param3, w.param4), w.x, w.y, w.z)
              for w in (loader.wp(i) for i in range(loader.count()))]
@@ -91,22 +91,29 @@ def _items_from_wpl(path: Path) -> tuple[tuple[float, float, float] | None, list
 
 def _items_from_plan(path: Path) -> tuple[tuple[float, float, float] | None, list[MissionItem]]:
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(path.read_text(encoding="utf-8"))
         mission = doc["mission"]
         home = tuple(float(v) for v in mission["plannedHomePosition"])
         raw = mission["items"]
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise MissionError(f"{path}: not a valid QGroundControl .plan file ({err})") from None
     items = []
+    if not isinstance(raw, list):
+        raise MissionError(f"{path}: mission.items must be a list")
     for k, it in enumerate(raw, start=1):
+        if not isinstance(it, dict):
+            raise MissionError(f"{path}: item {k}: must be a JSON object")
         if it.get("type") != "SimpleItem":
             raise MissionError(f"{path}: item {k}: complex item {it.get('complexItemType', it.get('type'))!r} "
                                "is not supported; flatten it to simple waypoints in QGroundControl")
-        p = [0.0 if v is None else float(v) for v in it.get("params", [])]
+        try:
+            p = [0.0 if v is None else float(v) for v in it.get("params", [])]
+            command, frame = int(it["command"]), int(it.get("frame", 3))
+        except (KeyError, TypeError, ValueError) as err:
+            raise MissionError(f"{path}: item {k}: needs a numeric command, frame and params ({err})") from None
         if len(p) != 7:
             raise MissionError(f"{path}: item {k}: needs 7 params, has {len(p)}")
-        items.append(MissionItem(k, int(it.get("frame", 3)), int(it["command"]), (p[0], p[1], p[2], p[3]),
-                                 p[4], p[5], p[6]))
+        items.append(MissionItem(k, frame, command, (p[0], p[1], p[2], p[3]), p[4], p[5], p[6]))
     if len(home) != 3:
         raise MissionError(f"{path}: plannedHomePosition must be [lat, lon, alt]")
     return home, items  # type: ignore[return-value]
@@ -115,7 +122,7 @@ def _items_from_plan(path: Path) -> tuple[tuple[float, float, float] | None, lis
 def read_items(path: str | Path) -> tuple[tuple[float, float, float], list[MissionItem]]:
     """Home (lat, lon, alt AMSL) and the items after it, from a .waypoints/.txt or .plan file."""
     path = Path(path)
-    if not path.exists():
+    if not path.is_file():
         raise MissionError(f"{path}: no such file")
     home, items = _items_from_plan(path) if path.suffix == ".plan" else _items_from_wpl(path)
     assert home is not None
@@ -142,7 +149,14 @@ def to_local(home: tuple[float, float, float], items: list[MissionItem], name: s
         if land:
             raise MissionError(f"{where}: items after NAV_LAND are never reached; remove them")
         if it.command == DO_CHANGE_SPEED:
-            s = it.params[1]
+            kind, s = it.params[0], it.params[1]
+            if kind in (2.0, 3.0):
+                raise MissionError(f"{where}: DO_CHANGE_SPEED of the climb or descent speed (type {kind:g}) is not "
+                                   "supported; set WPNAV_SPEED_UP / WPNAV_SPEED_DN instead")
+            if kind not in (0.0, 1.0):
+                raise MissionError(f"{where}: DO_CHANGE_SPEED type {kind:g} must be 0 (airspeed) or 1 (ground speed)")
+            if s == -1.0:  # MAVLink: -1 means "no change"
+                continue
             if not (math.isfinite(s) and 0.1 <= s <= 20.0):
                 raise MissionError(f"{where}: DO_CHANGE_SPEED speed {s} m/s must be within 0.1 … 20")
             speed = s
@@ -157,7 +171,9 @@ def to_local(home: tuple[float, float, float], items: list[MissionItem], name: s
             continue
         if it.frame not in ABSOLUTE_FRAMES | RELATIVE_FRAMES:
             raise MissionError(f"{where}: frame {it.frame} is not supported (use 3, GLOBAL_RELATIVE_ALT)")
-        lat, lon = (it.x / 1e7, it.y / 1e7) if it.frame in (5, 6) and abs(it.x) > 1000 else (it.x, it.y)
+        # _INT frames carry degrees × 1e7 over MAVLink; files often keep degrees. Decide per axis.
+        lat = it.x / 1e7 if it.frame in (5, 6) and abs(it.x) > 90.0 else it.x
+        lon = it.y / 1e7 if it.frame in (5, 6) and abs(it.y) > 180.0 else it.y
         alt = it.z - alt0 if it.frame in ABSOLUTE_FRAMES else it.z
         if not all(math.isfinite(v) for v in (lat, lon, alt)) or not (-90 <= lat <= 90 and -180 <= lon <= 180):
             raise MissionError(f"{where}: position ({lat}, {lon}, {alt}) is not a valid location")

@@ -61,6 +61,7 @@ def ned_to_path(p: Vec3, rest_height_m: float) -> Vec3:
 
 
 ESTIMATORS = {"eskf": 3, "truth": 10}
+LAND_POINT_TOL_M = 0.1  # a NAV_LAND this close to the last waypoint lands where the vehicle is
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,9 +167,13 @@ def fly_mission(mission: LocalMission, cfg: DeliveryConfig, sim: Simulation | No
     sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 60.0)
     yaw = c.ref.yaw_rad
     rec.events.append((sim.t_us * 1e-6, "waypoints"))
-    legs = [w for w in mission.waypoints]
+    legs = list(mission.waypoints)
     if mission.land:
-        legs = legs[:-1]  # NAV_LAND: LAND mode from where the vehicle is
+        # NAV_LAND: fly over the landing point at the current altitude, then LAND there.
+        land = legs.pop()
+        last = legs[-1].pos_ned_m if legs else (0.0, 0.0, -mission.takeoff_alt_m)
+        if math.hypot(land.pos_ned_m[0] - last[0], land.pos_ned_m[1] - last[1]) > LAND_POINT_TOL_M:
+            legs.append(LocalWaypoint((land.pos_ned_m[0], land.pos_ned_m[1], last[2]), land.speed_m_s, 0.0))
     wps = [Waypoint((home[0] + w.pos_ned_m[0], home[1] + w.pos_ned_m[1], home[2] + w.pos_ned_m[2]), yaw, w.hold_s,
                     w.speed_m_s) for w in legs]
     # Waypoints are flown in runs between the mission's actions (DO_GRIPPER at a waypoint).

@@ -16,7 +16,9 @@ reports as saturated, and it is clamped to ±I_max. The derivative may act on th
 measurement (no derivative kick on setpoint steps).
 
 Non-finite target or measurement: the output holds the integrator, the derivative
-state is cleared, and the state is otherwise kept (the caller counts the fault).
+state is cleared, and the state is otherwise kept. (The FCU checks every estimate and
+every rate-loop output for finiteness and counts rejects in ``Copter.nonfinite_inputs``,
+so this guard is the last line, not the first.)
 """
 
 from __future__ import annotations

@@ -116,3 +116,26 @@ def test_same_seed_same_flight_other_seed_other_noise():
     a, b, other = fly(5), fly(5), fly(6)
     assert a == b  # bit for bit
     assert a != other
+
+
+def test_nav_land_away_from_the_last_waypoint_is_flown_to_first():
+    from gcs_tools.mission import LocalMission, LocalWaypoint
+    from sitl.scenarios import fly_mission
+
+    mission = LocalMission((0.0, 0.0, 0.0), 2.0, (LocalWaypoint((0.0, 0.0, -2.0), 1.0, 0.0),
+                                                  LocalWaypoint((4.0, 0.0, 0.0), 1.0, 0.0)), land=True)
+    _rec, s = fly_mission(mission, DeliveryConfig(((0.0, 0.0, 0.0),), sensors=False, estimator="truth"))
+    try:
+        n, e, _ = s.physics.truth().pos_ned_m
+        assert n == pytest.approx(4.0, abs=0.1) and e == pytest.approx(0.0, abs=0.1)
+        assert not s.fcu.armed
+    finally:
+        s.close()
+
+
+def test_prearm_refuses_inverted_pwm_range(sim):
+    c = sim.fcu
+    sim.run_until(lambda: c.health().arm_ready, 10.0)
+    c.params.set("MOT_PWM_MIN", 2100)
+    with pytest.raises(CommandError, match="MOT_PWM_MIN"):
+        c.arm()

@@ -87,3 +87,27 @@ def test_cli_rejects_a_bad_mission_with_exit_code_2(tmp_path, capsys):
     path = wpl(tmp_path, [(16, 3, 0, 0, 0, 0, HOME[0], HOME[1], 5)])
     assert main(["delivery", "--mission", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "NAV_TAKEOFF" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("item", [{"type": "SimpleItem", "params": [0] * 7},
+                                  {"type": "SimpleItem", "command": 16, "params": ["x", 0, 0, 0, 0, 0, 0]},
+                                  "not an object"])
+def test_malformed_plan_items_are_named(tmp_path, item):
+    plan = {"mission": {"plannedHomePosition": list(HOME), "items": [item]}}
+    path = tmp_path / "m.plan"
+    path.write_text(json.dumps(plan))
+    with pytest.raises(MissionError, match="item 1"):
+        load_mission(path)
+
+
+def test_change_speed_no_change_and_unsupported_types(tmp_path):
+    m = load_mission(wpl(tmp_path, [(22, 3, 0, 0, 0, 0, 0, 0, 5), (178, 3, 1, -1, -1, 0, 0, 0, 0),
+                                    (16, 3, 0, 0, 0, 0, HOME[0], HOME[1], 5)]))
+    assert m.waypoints[0].speed_m_s is None
+    with pytest.raises(MissionError, match="climb or descent"):
+        load_mission(wpl(tmp_path, [(22, 3, 0, 0, 0, 0, 0, 0, 5), (178, 3, 2, 1.0, -1, 0, 0, 0, 0)]))
+
+
+def test_directory_is_not_a_mission(tmp_path):
+    with pytest.raises(MissionError, match="no such file"):
+        load_mission(tmp_path)

@@ -1,0 +1,72 @@
+"""Lost and corrupt state estimates in flight: the FCU reacts, reports and keeps control."""
+
+import math
+
+import pytest
+
+from fcu.copter import CommandError
+from fcu.modes import LandMode
+from fcu.trajectory import Waypoint
+from sitl.runner import SimConfig, Simulation
+
+pytestmark = pytest.mark.sitl
+
+
+@pytest.fixture
+def hovering():
+    sim = Simulation(SimConfig(sensors=True, seed=4))
+    c = sim.fcu
+    sim.run_until(lambda: c.health().arm_ready, 10.0)
+    c.arm()
+    c.takeoff(5.0)
+    sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 30.0)
+    sim.run_for(1.0)
+    yield sim
+    sim.close()
+
+
+def test_imu_loss_in_flight_triggers_a_blind_descent_not_a_frozen_command(hovering):
+    sim, c = hovering, hovering.fcu
+    sim.hal.read_imu = lambda: None  # the IMU dies
+    sim.run_for(0.3)
+    assert any("EKF failsafe" in t for _, t in c.statustext)
+    assert isinstance(c.mode, LandMode)
+    weight = (c.psc.mass + c.payload_kg) * 9.80665
+    assert c.act_sp.thrust_n == pytest.approx(c.sys.fs_ekf_thrust * weight)
+    assert c.act_sp.torque_frd_nm == (0.0, 0.0, 0.0)
+    sim.run_until(lambda: not c.armed, c.sys.fs_ekf_time + 2.0)
+    assert any("blind descent ended" in t for _, t in c.statustext)
+    assert sim.physics.truth().pos_ned_m[2] > -sim.physics.rest_height_m - 0.3  # it came down
+    assert {n: st.last_error for n, st in c.scheduler.stats().items() if st.errors} == {}
+
+
+def test_nan_in_the_rate_estimate_is_counted_and_does_not_drop_the_vehicle(hovering):
+    sim, c = hovering, hovering.fcu
+    real = c.estimator.update
+    t_end = sim.t_us + 100_000
+
+    def corrupt(inputs):
+        est = real(inputs)
+        return est._replace(rate_frd_rad_s=(0.0, math.nan, 0.0)) if inputs.t_us < t_end else est
+
+    c.estimator.update = corrupt
+    z0 = sim.physics.truth().pos_ned_m[2]
+    worst = [0.0]
+    sim.observers.append(lambda s: worst.__setitem__(0, max(worst[0], abs(s.physics.truth().pos_ned_m[2] - z0))))
+    sim.run_for(2.0)
+    assert c.nonfinite_inputs >= 30  # 0.1 s of 400 Hz ticks, each counted
+    assert worst[0] < 0.05
+    assert all(math.isfinite(v) for v in c.est.rate_frd_rad_s)
+
+
+def test_bad_guided_commands_are_refused_with_reasons(hovering):
+    c = hovering.fcu
+    here = c.ref.pos_ned_m
+    for speed in (-1.0, 0.0, math.nan):
+        with pytest.raises(CommandError, match="speed"):
+            c.fly_waypoints([Waypoint(here)], speed)
+    with pytest.raises(CommandError, match="non-finite"):
+        c.fly_waypoints([Waypoint((math.nan, 0.0, -5.0))])
+    with pytest.raises(CommandError, match="no waypoints"):
+        c.fly_waypoints([])
+    assert c.flying and c.armed
