@@ -56,14 +56,15 @@ def _mission(sim: Simulation, seconds: float) -> None:
         sim.run_for(seconds - sim.t_us * 1e-6)
 
 
-def plain_run(seconds: float, seed: int, estimator: str, vehicle: str) -> tuple[float, float]:
+def plain_run(seconds: float, seed: int, estimator: str, vehicle: str) -> tuple[float, float, float]:
+    """(wall-clock RTF, CPU-time RTF, simulated s) of one uninstrumented flight."""
     sim = _sim(seed, estimator, vehicle)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     _mission(sim, seconds)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     sim_s = sim.t_us * 1e-6
     sim.close()
-    return sim_s / wall, sim_s
+    return sim_s / wall, sim_s / cpu, sim_s
 
 
 def timed_run(seconds: float, seed: int, estimator: str, vehicle: str) -> dict:
@@ -119,11 +120,13 @@ def main(argv: list[str] | None = None) -> int:
     # The machine is a shared VM whose speed wanders by ±15 % between runs: report the
     # median of several plain runs, and the spread.
     runs = [plain_run(args.seconds, args.seed, args.estimator, args.vehicle) for _ in range(args.repeat)]
-    rtfs = sorted(r for r, _ in runs)
-    rtf, sim_s = statistics.median(rtfs), runs[0][1]
+    rtfs = sorted(r for r, _, _ in runs)
+    rtf, sim_s = statistics.median(rtfs), runs[0][2]
+    rtf_cpu = statistics.median(c for _, c, _ in runs)
     detail = timed_run(args.seconds, args.seed, args.estimator, args.vehicle)
     table = detail.pop("table")
     result = {"rtf": round(rtf, 2), "rtf_min": round(rtfs[0], 2), "rtf_max": round(rtfs[-1], 2),
+              "rtf_cpu": round(rtf_cpu, 2),
               "runs": args.repeat, "physics_hz": 1000, "fcu_hz": 400, "sim_s": round(sim_s, 1),
               "estimator": args.estimator, "vehicle": args.vehicle, **detail}
     if not args.no_doc:
@@ -132,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             "",
             f"`python bench/rtf.py --vehicle {args.vehicle} --estimator {args.estimator} --json` ({machine_note()}): "
             f"**{result['rtf']}× real time** (median of {result['runs']} runs, "
-            f"{result['rtf_min']}–{result['rtf_max']}) "
+            f"{result['rtf_min']}–{result['rtf_max']}; {result['rtf_cpu']}× per second of process CPU time) "
             f"over {result['sim_s']} s of simulated flight each (physics 1 kHz, FCU 400 Hz, IMU/GNSS/baro/mag/battery "
             "on): take-off, a 10 m square at 2 m/s, landing.",
             "",
