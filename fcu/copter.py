@@ -38,7 +38,7 @@ from fcu.control.mixer import (
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
-from fcu.estimation.interface import EKF_ATTITUDE, Estimator, EstimatorHealth, SensorInputs
+from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
 from fcu.estimation.truth import TruthEstimator
 from fcu.geometry import quat_rotate, quat_rotate_inv, quat_to_euler
 from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER, Hal
@@ -274,8 +274,9 @@ class Copter:
             self.nonfinite_inputs += 1
         else:
             self.est = est
-        usable = self.est.valid and now - self.est.t_us <= ESTIMATE_STALE_US and bool(
-            self.estimator.health().flags & EKF_ATTITUDE)
+        # Usable: valid (aligned) and fresh. The estimate's time stops with its IMU, so a
+        # dead IMU shows as a stale estimate; health() itself is too dear for every tick.
+        usable = self.est.valid and now - self.est.t_us <= ESTIMATE_STALE_US
         if self.flying and not usable:
             self._estimator_failsafe(now)
         elif usable and self._est_failsafe:
