@@ -17,8 +17,10 @@ Contract:
 - ``read_joints`` returns the arm servos' feedback (joint encoders, jaw state), or None
   when there is no new sample or no arm.
 - ``storage_*`` read and atomically replace a named blob (parameters, logs).
-- ``link_*`` move raw bytes to and from the ground-station link; the MAVLink codec in
-  ``fcu/`` frames them.
+- ``link_*`` move raw bytes to and from the ground-station links, one byte stream per
+  channel (``0 .. link_channels() - 1``: a serial port, a radio, a TCP client, a UDP
+  peer); the MAVLink codec in ``fcu/mavlink/`` frames them, one parser per channel.
+  ``link_read`` never blocks; ``link_write`` queues (a full queue drops, as a UART does).
 - ``truth_state`` exists only in simulation (ArduPilot's SITL "AHRS_EKF_TYPE 10"
   idea); a real board returns ``None``.
 """
@@ -69,9 +71,17 @@ class Hal(Protocol):
         """Replace blob ``name`` atomically: readers see the old or the new data, never a mix."""
         ...
 
-    def link_read(self, max_bytes: int) -> bytes: ...
+    def link_channels(self) -> int:
+        """How many ground-station byte links this board has (0 = none)."""
+        ...
 
-    def link_write(self, data: bytes) -> None: ...
+    def link_read(self, channel: int, max_bytes: int) -> bytes:
+        """Bytes received on ``channel`` since the last call (at most ``max_bytes``; b"" if none)."""
+        ...
+
+    def link_write(self, channel: int, data: bytes) -> None:
+        """Queue ``data`` for sending on ``channel``."""
+        ...
 
     def truth_state(self) -> VehicleState | None: ...
 

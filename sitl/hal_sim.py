@@ -17,6 +17,10 @@ from gcs_tools.files import atomic_write_bytes
 from sitl.physics import QuadPhysics
 
 
+LINK_CHANNELS = 4  # ground-station links: channel 0 is UDP out, 1-3 take TCP clients (sitl/server.py)
+LINK_TX_LIMIT = 1 << 20  # bytes queued per channel before writes are dropped (a full radio buffer)
+
+
 class FileStorage:
     """Named blobs in a directory, replaced atomically (write temp, fsync, rename)."""
 
@@ -47,8 +51,10 @@ class SimHal:
         self.storage = storage if storage is not None else MemoryStorage()
         self.servo_pwm: dict[int, int] = {}
         self.motor_pwm: tuple[int, ...] = (physics.af.pwm_min_us,) * 4
-        self._rx = bytearray()
-        self.tx = bytearray()
+        # Ground-station byte links, one pair of buffers per channel (the transport in
+        # sitl/server.py moves them to and from sockets; tests may feed them directly).
+        self.rx: list[bytearray] = [bytearray() for _ in range(LINK_CHANNELS)]
+        self.tx: list[bytearray] = [bytearray() for _ in range(LINK_CHANNELS)]
         self._last_imu_us = 0
         self._last_imu_vel: tuple[float, float, float] | None = None
         self._battery: BatterySample | None = None
@@ -56,6 +62,7 @@ class SimHal:
         # gives its servo feedback; ``servo_sinks`` receive every servo write.
         self.joints = None
         self.servo_sinks: list = []
+        self.tx_dropped = [0] * LINK_CHANNELS
 
     # clock
     def now_us(self) -> int:
@@ -125,17 +132,36 @@ class SimHal:
         self.storage.storage_write(name, data)
 
     # link
-    def link_read(self, max_bytes: int) -> bytes:
-        data = bytes(self._rx[:max_bytes])
-        del self._rx[:max_bytes]
+    def link_channels(self) -> int:
+        return LINK_CHANNELS
+
+    def link_read(self, channel: int, max_bytes: int) -> bytes:
+        buf = self.rx[channel]
+        if not buf:
+            return b""
+        data = bytes(buf[:max_bytes])
+        del buf[:max_bytes]
         return data
 
-    def link_write(self, data: bytes) -> None:
-        self.tx += data
+    def link_write(self, channel: int, data: bytes) -> None:
+        buf = self.tx[channel]
+        if len(buf) + len(data) <= LINK_TX_LIMIT:
+            buf += data
+        else:
+            self.tx_dropped[channel] += len(data)
 
-    def link_feed(self, data: bytes) -> None:
-        """Bytes from the GCS side (the runner's transport calls this)."""
-        self._rx += data
+    def link_feed(self, channel: int, data: bytes) -> None:
+        """Bytes from the GCS side of ``channel`` (the transport calls this)."""
+        self.rx[channel] += data
+
+    def link_take(self, channel: int) -> bytes:
+        """Everything the FCU has written to ``channel`` since the last call (for the transport)."""
+        buf = self.tx[channel]
+        if not buf:
+            return b""
+        data = bytes(buf)
+        buf.clear()
+        return data
 
     # simulation only
     def truth_state(self) -> VehicleState | None:

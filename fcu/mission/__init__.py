@@ -1,0 +1,1 @@
+"""Missions: the item type, checks, storage, and the runner that sequences them (AP_Mission style)."""
