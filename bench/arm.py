@@ -78,7 +78,7 @@ def swing(estimator: str, feed_forward: bool, seed: int, move: bool = True) -> d
         c = sim.fcu
         _hover(sim, estimator, HOVER_ALT_M, grab_at_boot=True)
         p0 = c.ref.pos_ned_m
-        c.arm_ff_enabled = feed_forward
+        c.payload.feedforward_enabled = feed_forward
         worst = [0.0, 0.0]
 
         def watch(s: Simulation) -> None:
@@ -90,7 +90,7 @@ def swing(estimator: str, feed_forward: bool, seed: int, move: bool = True) -> d
         if not move:
             sim.run_for(12.0)
             return {"excursion_m": worst[0], "tilt_deg": worst[1]}
-        c.arm_reach(EXAMPLE_REACH_A_M)
+        c.manip_reach(EXAMPLE_REACH_A_M)
         _wait_arm(sim, ArmMode.MOVING, 1.0)
         _wait_arm(sim, ArmMode.HOLDING, 20.0)
         sim.run_for(1.0)
@@ -129,14 +129,14 @@ def pickup(estimator: str, seed: int) -> dict:
         c.grip(False)
         sim.run_for(1.5)
         x, y, z = EXAMPLE_REACH_A_M
-        c.arm_reach((x, y, z - PICKUP_CLEARANCE_M))
+        c.manip_reach((x, y, z - PICKUP_CLEARANCE_M))
         _wait_arm(sim, ArmMode.MOVING, 1.0)
         _wait_arm(sim, ArmMode.HOLDING, 20.0)
         sim.run_for(1.0)
         c.grip(True)
         sim.run_until(lambda: c.payload_kg > 0.0, 5.0, raise_on_timeout=False)
         grabbed = sim.arm_sim.holding
-        c.arm_stow()
+        c.manip_stow()
         _wait_arm(sim, ArmMode.IDLE, 20.0)
         p = c.ref.pos_ned_m
         c.fly_waypoints([Waypoint((p[0], p[1], p[2] - 1.0), c.ref.yaw_rad)], 0.5)

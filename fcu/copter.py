@@ -1,79 +1,98 @@
-"""The vehicle application: parameters, the scheduler table, and the commands a GCS gives.
+"""The vehicle: the composition root that builds every part and lists them in one scheduler table.
 
-Read :data:`Copter.TASKS` first: it is the main loop, top to bottom, in data-flow
-order (sensors → estimator → mode → position → attitude → rate → motors), then the
-slower housekeeping. Everything reaches the world through the HAL passed in.
+Read :attr:`Copter.TASKS` first: it is the main loop, top to bottom, in data-flow order
+(ground-station input → sensors → estimator → supervisor → flight mode → position →
+attitude → rate → motors), then the payload and the housekeeping, and last the
+ground-station output. Each row names the object that owns the work, as ArduCopter's
+``SCHED_TASK_CLASS`` rows do:
+
+- :class:`~fcu.ahrs.Ahrs` reads the sensors and runs the estimator;
+- :class:`~fcu.supervisor` (pure functions) arms, detects landings, disarms, and fails safe;
+- :class:`~fcu.modes.manager.ModeManager` runs the flight mode (take-off sequencing
+  and the wait for the manipulator live in the modes);
+- the flight controller (:mod:`fcu.control`) flies the mode's setpoint;
+- :class:`~fcu.motors.Motors` spools, mixes and writes PWM behind the motors-allowed gate;
+- :class:`~fcu.payload.Payload` drives the manipulator and the gripper;
+- :class:`~fcu.gcs.GcsServices` speaks MAVLink on every HAL link.
+
+Everything reaches the world through the HAL passed in. The commands below (``arm``,
+``takeoff``, ``set_mode`` ...) are what the MAVLink command handlers call; they raise
+:class:`CommandError` with a reason the ground station is shown.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from fcu.arm.gripper import GripFeedback, Gripper, GripperParams, GripResult, GripState
-from fcu.arm.servo_manager import (
-    ArmCommand,
-    ArmCommandKind,
-    ArmInputs,
-    ArmOutput,
-    ArmParams,
-    ArmResult,
-    ArmServoManager,
-    prearm_check,
-)
+from fcu.ahrs import Ahrs
+from fcu.arm.gripper import GripperParams, GripResult
+from fcu.arm.servo_manager import ArmMode, ArmParams, ArmResult
 from fcu.control.attitude import AttitudeParams
 from fcu.control.controller import FlightController, PidCascade
-from fcu.control.mixer import (
-    GROUND_IDLE,
-    SHUT_DOWN,
-    SPOOLING_DOWN,
-    SPOOLING_UP,
-    THROTTLE_UNLIMITED,
-    MotorParams,
-    mix,
-    spool_step,
-)
+from fcu.control.mixer import GROUND_IDLE, SPOOLING_UP, THROTTLE_UNLIMITED, MotorParams
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
-from fcu.estimation.interface import Estimator, EstimatorHealth, SensorInputs
+from fcu.estimation.interface import Estimator, EstimatorHealth
 from fcu.estimation.truth import TruthEstimator
-from fcu.geometry import quat_rotate, quat_rotate_inv, quat_to_euler
-from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER, Hal
+from fcu.geo import GeoPoint, ned_to_geo
+from fcu.geometry import quat_to_euler
 from fcu.log import FlightLog
 from fcu.messages import (
-    NO_SATURATION,
     ActuatorSetpoint,
     AttitudeSetpoint,
-    BaroSample,
     BatterySample,
-    GnssSample,
-    JointSample,
-    MagSample,
-    MixerSaturation,
     RateSetpoint,
     TrajectorySetpoint,
-    VehicleState,
+    Vec3,
 )
-from fcu.modes import GuidedMode, LandMode, LandParams, hold_setpoint
+from fcu.modes.base import (
+    GUIDED,
+    LAND,
+    MODE_NAMES,
+    MODE_TABLE,
+    ManualSetpoint,
+    ModeChange,
+    ModeConditions,
+    ModeContext,
+    RcInput,
+)
+from fcu.modes.guided import GuidedMode, hold_setpoint
+from fcu.modes.land import LandMode, LandParams
+from fcu.modes.manager import ModeManager
+from fcu.modes.rtl import RtlMode, RtlParams
+from fcu.motors import Motors
 from fcu.params import ParamError, ParamRegistry, param
+from fcu.payload import FlightPhase, Payload
 from fcu.scheduler import Scheduler, Task
-from fcu.trajectory import Limits, Trajectory, Waypoint, WpnavParams
+from fcu.status import SEV_CRITICAL, SEV_INFO, SEV_WARNING, StatusTextQueue
+from fcu.supervisor import (
+    LOW_THRUST_FRAC,
+    STILL_SPEED_M_S,
+    ArmingInputs,
+    Event,
+    Phase,
+    SupervisorInputs,
+    SupervisorParams,
+    SupervisorState,
+    arming_checks,
+    supervise,
+    transition,
+)
+from fcu.trajectory import Waypoint, WpnavParams
 
 MAIN_RATE_HZ = 400
 # The position loop runs at 100 Hz, as PX4's does (it follows EKF2's 100 Hz filter); the
 # attitude and rate loops at the main rate.
 POS_RATE_HZ = 100
-ARM_RATE_HZ = 100  # arm servo manager (smart-servo bus rate)
-ARM_FEEDBACK_TIMEOUT_US = 1_000_000
-STATUSTEXT_QUEUE = 100  # messages kept for the GCS; older ones are dropped, as a full radio queue would
-ESTIMATE_STALE_US = 100_000  # an estimate older than this is not flown on
-GRIP_OPEN_GAP_M = 0.10  # jaw opening above which the jaws count as open (jaw-switch feedback)
+ARM_RATE_HZ = 100  # manipulator servo manager (smart-servo bus rate)
 _MAIN_PERIOD_S = 1.0 / MAIN_RATE_HZ
 EKF_TYPE_ESKF = 3
 EKF_TYPE_TRUTH = 10
+_CONTROLLED_SPOOL = (SPOOLING_UP, THROTTLE_UNLIMITED)  # spool states in which the controllers drive the motors
+HOVER_SPEED_M_S = 0.5  # horizontal speed below which a finished GUIDED leg counts as hovering (manipulator)
 
 
 @dataclass
@@ -84,41 +103,50 @@ class SystemParams:
                           "State estimator flown on: 3 = the 15-state error-state EKF, 10 = simulator truth "
                           "(SITL only, as ArduPilot's SITL).", integer=True,
                           values=((EKF_TYPE_ESKF, "ESKF"), (EKF_TYPE_TRUTH, "SITL truth")))
-    disarm_delay: float = param("DISARM_DELAY", 10, "s", 0, 127,
-                                "Disarm after this long armed on the ground without taking off (0 = never).")
-    land_trigger_s: float = param("LAND_DET_TIME", 1.0, "s", 0.2, 5.0,
-                                  "How long the landed conditions must hold before landing is declared.")
-    fs_ekf_thrust: float = param("FS_EKF_THRUST", 0.9, "", 0.5, 1.0,
-                                 "Collective thrust, as a fraction of hover thrust, while the estimate is lost in "
-                                 "flight (blind descent).")
-    fs_ekf_time: float = param("FS_EKF_TIME", 20.0, "s", 5.0, 120.0,
-                               "Longest blind descent; the motors stop after it (the vehicle is down or lost).")
+    initial_mode: int = param("INITIAL_MODE", GUIDED, "", 0, 17,
+                              "Flight mode at boot (ArduCopter numbers). ArduCopter boots in STABILIZE; this vehicle "
+                              "is flown by ground stations without RC, so it boots in GUIDED.", integer=True,
+                              values=tuple((n, r.name) for n, r in sorted(MODE_TABLE.items())))
 
 
 class CommandError(ValueError):
-    """A command was refused; the message says why (sent to the GCS as STATUSTEXT / result)."""
+    """A command was refused; the message says why (sent to the GCS as STATUSTEXT / result).
+
+    ``temporary`` marks a refusal that may pass later (MAV_RESULT_TEMPORARILY_REJECTED:
+    not ready, wrong phase) as opposed to one that never will (DENIED / FAILED).
+    """
+
+    def __init__(self, message: str, temporary: bool = True) -> None:
+        super().__init__(message)
+        self.temporary = temporary
 
 
 class Copter:
     """The FCU. Construct with a HAL, then call :meth:`tick` at 400 Hz of the HAL clock."""
 
-    def __init__(self, hal: Hal, load_params: bool = True, defaults: Mapping[str, float] | None = None) -> None:
+    def __init__(self, hal, load_params: bool = True, defaults: Mapping[str, float] | None = None) -> None:
         """``defaults`` override built-in defaults for this airframe (a defaults file); values
         persisted in the HAL's storage still win over them."""
         self.hal = hal
+        self.boot_us = hal.now_us()
+        self.statustext = StatusTextQueue()
+        # ---- parameters: one group per owner
         self.params = ParamRegistry()
         reg = self.params
         self.sys = reg.add_group(SystemParams(), "System")
+        self.sup = reg.add_group(SupervisorParams(), "Safety: arming, landing, failsafes")
         self.psc = reg.add_group(PosControlParams(), "Position controller (PSC)")
         self.atc = reg.add_group(AttitudeParams(), "Attitude controller (ATC)")
         self.rat = reg.add_group(RateParams(), "Rate controller (ATC_RAT) and inertia")
         self.mot = reg.add_group(MotorParams(), "Motors and mixer (MOT)")
         self.wpnav = reg.add_group(WpnavParams(), "Waypoint navigation (WPNAV)")
         self.land_params = reg.add_group(LandParams(), "Landing (LAND)")
+        self.rtl_params = reg.add_group(RtlParams(), "Return to launch (RTL)")
         self.ekf_params = reg.add_group(EkfParams(), "State estimator (EK3)")
-        self.arm_params = reg.add_group(ArmParams(), "Robotic arm (ARM)")
+        self.arm_params = reg.add_group(ArmParams(), "Robotic arm, the manipulator (ARM)")
         self.grip_params = reg.add_group(GripperParams(), "Gripper (GRIP)")
-        self.param_problems = []
+        self._extra_modes = self._add_optional_groups(reg)
+        self.param_problems: list[str] = []
         for name, value in (defaults or {}).items():
             try:
                 reg.set(name, float(value))
@@ -130,85 +158,85 @@ class Copter:
         self._estimator_change_pending = False
         reg.subscribe(self._on_param_set)
 
+        # ---- the parts
         self.controller: FlightController = PidCascade(self.psc, self.atc, self.rat)
-        self.estimator: Estimator = self._make_estimator()
+        self.ahrs = Ahrs(hal, self._make_estimator(), _MAIN_PERIOD_S)
+        self.motors = Motors(self.mot, hal.write_motors)
+        self.payload = Payload(self.arm_params, self.grip_params, hal.write_servos,
+                               lambda text: self.send_statustext(text, SEV_WARNING))
+        self.guided = GuidedMode(self.wpnav)
+        self.land_mode = LandMode(self.land_params)
+        self.rtl = RtlMode(self.rtl_params, self.wpnav, self.land_params)
+        modes = [self.guided, self.land_mode, self.rtl, *self._extra_modes]
+        initial = self.sys.initial_mode if any(m.number == self.sys.initial_mode for m in modes) else GUIDED
+        self.modes = ModeManager(modes, initial)
+        self.sup_state = SupervisorState()
+        self.rc = RcInput()
+        self.home_ned_m: Vec3 | None = None
+        self.home_yaw_rad = 0.0
         self.log = FlightLog()
         self._declare_log()
-        self.statustext: deque[tuple[int, str]] = deque(maxlen=STATUSTEXT_QUEUE)
 
-        self.guided = GuidedMode()
-        self.land_mode = LandMode(self.land_params)
-        self.modes = {m.number: m for m in (self.guided, self.land_mode)}
-        self.mode = self.guided
-
-        self.armed = False
-        self.flying = False
-        self.spool_state = SHUT_DOWN
-        self.spool_desired = SHUT_DOWN
-        self._spool_ramp = 0.0
-        self._armed_us = 0
-        self._landed_since_us: int | None = None
-        self._takeoff_pending: float | None = None
-        self.land_maybe = False
-        self._est_failsafe = False
-        self._est_failsafe_us = 0
-        self._taking_off = False
-        self.arm_ff_enabled = True  # the benchmark compares with and without the coupling feed-forward
-
-        z3 = (0.0, 0.0, 0.0)
-        self.est = VehicleState(0, z3, z3, z3, (1.0, 0.0, 0.0, 0.0), z3, valid=False)
-        self.ref = hold_setpoint(0, z3, 0.0)
-        self.att_sp = AttitudeSetpoint(0, (1.0, 0.0, 0.0, 0.0), 0.0, z3)
-        self.rate_sp = RateSetpoint(0, z3, 0.0)
-        self.act_sp = ActuatorSetpoint(0, 0.0, z3)
-        self.saturation: MixerSaturation = NO_SATURATION
-        self.motor_pwm: tuple[int, ...] = (self.mot.pwm_min,) * 4
-        self.motor_throttle: tuple[float, ...] = (0.0,) * 4
-        self._imu = None
-        self._gnss: GnssSample | None = None
-        self._baro: BaroSample | None = None
-        self._mag: MagSample | None = None
+        # ---- the data that flows between the stages
+        self.ref: TrajectorySetpoint = hold_setpoint(0, (0.0, 0.0, 0.0), 0.0)
+        self.manual_sp: ManualSetpoint | None = None
+        self.att_sp = AttitudeSetpoint(0, (1.0, 0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0))
+        self.rate_sp = RateSetpoint(0, (0.0, 0.0, 0.0), 0.0)
+        self.act_sp = ActuatorSetpoint(0, 0.0, (0.0, 0.0, 0.0))
+        self.torque_ff_frd_nm: Vec3 = (0.0, 0.0, 0.0)
         self.battery: BatterySample | None = None
-        self.nonfinite_inputs = 0
-        self._tick_us: int | None = None
+        self.nonfinite_outputs = 0
         self._pos_us: int | None = None
-        self._pos_period_us = 1_000_000 // POS_RATE_HZ
-        self.dt = _MAIN_PERIOD_S
+        self.arm_replies: list[tuple[object, ArmResult]] = []
 
-        # Arm and gripper: the manager starts once the first servo feedback arrives.
-        self.arm_mgr: ArmServoManager | None = None
-        self.arm_out: ArmOutput | None = None
-        self.joints: JointSample | None = None
-        self._arm_cmd: ArmCommand | None = None
-        self.arm_replies: list[tuple[ArmCommand, ArmResult]] = []
-        self.gripper = Gripper(self.grip_params, 0)
-        self.payload_kg = 0.0
-        self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
+        # ---- the ground-station side (imported here: it needs the vehicle built)
+        from fcu.gcs import GcsServices
+
+        self.gcs = GcsServices(self)
 
         self.TASKS = [
-            # name, function, rate Hz, budget µs — the main loop, in data-flow order
-            Task("read_sensors", self._task_read_sensors, 400, 30),
-            Task("estimate", self._task_estimate, 400, 60),
+            # name, function, rate Hz, budget µs: the main loop, in data-flow order
+            Task("gcs_receive", self.gcs.receive, 400, 100),
+            Task("read_sensors", self.ahrs.read_sensors, 400, 30),
+            Task("estimate", self.ahrs.update, 400, 60),
+            Task("supervisor", self._task_supervisor, POS_RATE_HZ, 20, phase=0),
             Task("flight_mode", self._task_flight_mode, POS_RATE_HZ, 20, phase=0),
             Task("position_ctrl", self._task_position, POS_RATE_HZ, 40, phase=0),
             Task("attitude_ctrl", self._task_attitude, 400, 30),
             Task("rate_ctrl", self._task_rate, 400, 30),
             Task("motors_output", self._task_motors, 400, 30),
-            Task("arm_servo", self._task_arm, ARM_RATE_HZ, 120, phase=1),
+            # the payload
+            Task("manipulator", self._task_manipulator, ARM_RATE_HZ, 120, phase=1),
             Task("gripper", self._task_gripper, 50, 20),
             # housekeeping
-            Task("land_detector", self._task_land_detector, 50, 20),
             Task("battery", self._task_battery, 10, 20),
             Task("logger", self._task_logger, 50, 40),
             Task("param_save", self._task_param_save, 1, 2000),
+            # the ground-station side: streams, STATUSTEXT, deferred acknowledgements, time-outs
+            Task("gcs_send", self.gcs.send, 400, 100),
         ]
         self.scheduler = Scheduler(MAIN_RATE_HZ, self.TASKS, hal.cpu_time_ns, self._on_task_error)
 
     # ---------------------------------------------------------------- set-up helpers
+    def _add_optional_groups(self, reg: ParamRegistry) -> list:
+        """The pilot modes (STABILIZE, ALT_HOLD, LOITER, BRAKE) and RC input, with their parameters."""
+        from fcu.modes.extra import build_extra_modes
+
+        return build_extra_modes(self, reg)
+
     def _make_estimator(self) -> Estimator:
         if self.sys.ekf_type == EKF_TYPE_TRUTH:
             return TruthEstimator()
         return Eskf(self.ekf_params)
+
+    @property
+    def estimator(self) -> Estimator:
+        return self.ahrs.estimator
+
+    @property
+    def est(self):
+        """The state estimate flown on (:class:`~fcu.messages.VehicleState`)."""
+        return self.ahrs.est
 
     def _on_param_set(self, name: str, value: float) -> None:
         self._params_dirty = True
@@ -216,17 +244,17 @@ class Copter:
             wanted = "truth" if value == EKF_TYPE_TRUTH else "eskf"
             if self.estimator.name != wanted:
                 if self.armed:  # never swap the state source under a flying vehicle
-                    self.send_statustext("AHRS_EKF_TYPE takes effect when disarmed")
+                    self.send_statustext("AHRS_EKF_TYPE takes effect when disarmed", SEV_WARNING)
                     self._estimator_change_pending = True
                 else:
-                    self.estimator = self._make_estimator()
+                    self.ahrs.estimator = self._make_estimator()
 
     def _on_task_error(self, task: str, err: Exception) -> None:
-        self.send_statustext(f"internal error in {task}: {type(err).__name__}")
+        self.send_statustext(f"internal error in {task}: {type(err).__name__}", SEV_CRITICAL)
 
-    def send_statustext(self, text: str) -> None:
-        """Queue a message for the GCS (STATUSTEXT once the MAVLink link exists)."""
-        self.statustext.append((self.hal.now_us(), text[:50]))
+    def send_statustext(self, text: str, severity: int = SEV_INFO) -> None:
+        """Queue a STATUSTEXT for every ground station (≤ 50 characters are sent)."""
+        self.statustext.push(self.hal.now_us(), severity, text)
 
     def _declare_log(self) -> None:
         self.log.declare("PSC", ("ref_n", "ref_e", "ref_d", "pos_n", "pos_e", "pos_d",
@@ -239,256 +267,239 @@ class Copter:
         self.log.declare("ARM", ("mode", "q1", "q2", "q3", "q4", "ref1", "ref2", "ref3", "ref4", "payload_kg",
                                  "grip_state"))
 
+    # ---------------------------------------------------------------- state
+    @property
+    def phase(self) -> Phase:
+        return self.sup_state.phase
+
+    @property
+    def armed(self) -> bool:
+        return self.sup_state.phase != Phase.DISARMED
+
+    @property
+    def flying(self) -> bool:
+        return self.sup_state.phase in (Phase.FLYING, Phase.BLIND)
+
+    @property
+    def mode(self):
+        return self.modes.current
+
+    @property
+    def land_maybe(self) -> bool:
+        return self.sup_state.land_maybe
+
+    @property
+    def payload_kg(self) -> float:
+        return self.payload.mass_kg
+
+    @property
+    def arm_out(self):
+        """The manipulator's last output (kept under its old name for the benchmarks)."""
+        return self.payload.manip_out
+
+    @property
+    def gripper(self):
+        return self.payload.gripper
+
+    def _yaw(self) -> float:
+        return quat_to_euler(self.est.att_q)[2]
+
+    def health(self) -> EstimatorHealth:
+        return self.estimator.health()
+
+    def origin(self) -> GeoPoint | None:
+        return self.hal.gnss_origin()
+
+    def home_geo(self) -> GeoPoint | None:
+        o = self.origin()
+        if o is None or self.home_ned_m is None:
+            return None
+        return ned_to_geo(o, self.home_ned_m)
+
+    def mode_context(self, now: int | None = None) -> ModeContext:
+        now = self.hal.now_us() if now is None else now
+        p = self.payload
+        return ModeContext(now, self.est, self._yaw(), self.rc, self.home_ned_m, self.flying, p.busy,
+                           p.manip_stowed)
+
+    def mode_conditions(self) -> ModeConditions:
+        return ModeConditions(position_ok=self.est.valid, armed=self.armed, flying=self.flying,
+                              rc_ok=self.rc.valid, home_set=self.home_ned_m is not None,
+                              mission_items=self.gcs.mission_nav_items())
+
+    def _log_mode(self) -> None:
+        self.log.write("MODE", (self.hal.now_us(), self.modes.number, int(self.armed), int(self.flying)))
+
     # ---------------------------------------------------------------- the loop
     def tick(self) -> None:
         """One main-loop iteration (call at 400 Hz of the HAL clock)."""
         self.scheduler.tick()
 
-    def _task_read_sensors(self) -> None:
-        hal = self.hal
-        now = hal.now_us()
-        # One loop interval per tick, from the clock, clamped to [0.5, 2] periods; the
-        # 400 Hz tasks below all use it.
-        last, self._tick_us = self._tick_us, now
-        dt = (now - last) * 1e-6 if last is not None else _MAIN_PERIOD_S
-        self.dt = _MAIN_PERIOD_S * 0.5 if dt < _MAIN_PERIOD_S * 0.5 else min(dt, 2.0 * _MAIN_PERIOD_S)
-        self._imu = hal.read_imu()
-        g = hal.read_gnss()
-        if g is not None:
-            self._gnss = g
-        b = hal.read_baro()
-        if b is not None:
-            self._baro = b
-        m = hal.read_mag()
-        if m is not None:
-            self._mag = m
-
-    def _task_estimate(self) -> None:
+    def _apply(self, event: Event, reason: str = "") -> None:
+        """Apply one supervisor event to the flight phase and act on it."""
+        before = self.sup_state.phase
+        after = transition(before, event)
         now = self.hal.now_us()
-        inputs = SensorInputs(now, self._imu, self._gnss, self._baro, self._mag, self.hal.truth_state())
-        self._gnss = self._baro = self._mag = None
-        est = self.estimator.update(inputs)
-        # Every number of the state must be finite (a sum is, only when all its terms are).
-        if not math.isfinite(sum(est.pos_ned_m) + sum(est.vel_ned_m_s) + sum(est.accel_ned_m_s2) + sum(est.att_q)
-                             + sum(est.rate_frd_rad_s)):
-            self.nonfinite_inputs += 1
-        else:
-            self.est = est
-        # Usable: valid (aligned) and fresh. The estimate's time stops with its IMU, so a
-        # dead IMU shows as a stale estimate; health() itself is too dear for every tick.
-        usable = self.est.valid and now - self.est.t_us <= ESTIMATE_STALE_US
-        if self.flying and not usable:
-            self._estimator_failsafe(now)
-        elif usable and self._est_failsafe:
-            self._est_failsafe = False
-            self.send_statustext("EKF failsafe cleared")
-            self.controller.reset()
+        st = self.sup_state._replace(phase=after)
+        if event == Event.ARM and before == Phase.DISARMED:
+            st = st._replace(armed_us=now, landed_since_us=None)
+        if after == Phase.BLIND and before != Phase.BLIND:
+            st = st._replace(blind_since_us=now)
+        if after == Phase.GROUND and before in (Phase.FLYING, Phase.BLIND):
+            st = st._replace(armed_us=now)  # auto-disarm counts from the landing
+        self.sup_state = st
+        if after == Phase.DISARMED and before != Phase.DISARMED:
+            self._on_disarmed(reason or event.value)
+        if after != before:
+            self._log_mode()
 
-    def _estimator_failsafe(self, now: int) -> None:
+    def _on_disarmed(self, reason: str) -> None:
+        self.motors.shut_down()
+        self.sup_state = self.sup_state._replace(land_maybe=False)
+        self.guided.takeoff_seq.cancel()
+        self.send_statustext(f"Disarmed: {reason}", SEV_INFO)
+        if self._estimator_change_pending:
+            self._estimator_change_pending = False
+            self.ahrs.estimator = self._make_estimator()
+
+    def _task_supervisor(self) -> None:
+        now = self.hal.now_us()
+        st = self.sup_state
+        if st.phase == Phase.DISARMED:
+            return
+        weight = (self.psc.mass + self.payload.mass_kg) * GRAVITY_M_S2
+        low_thrust = self.motors.saturation.thrust_neg or self.act_sp.thrust_n < LOW_THRUST_FRAC * weight
+        v = self.est.vel_ned_m_s
+        still = abs(v[0]) < STILL_SPEED_M_S and abs(v[1]) < STILL_SPEED_M_S and abs(v[2]) < STILL_SPEED_M_S
+        mode = self.modes.current
+        descending = self.modes.is_landing or (mode.manual_throttle and self.rc.throttle < 0.05)
+        idle = self.motors.desired == GROUND_IDLE
+        inp = SupervisorInputs(now, self.ahrs.usable(now), low_thrust, still, descending, idle)
+        new, events = supervise(st, inp, self.sup)
+        self.sup_state = new._replace(phase=st.phase)  # the events below move the phase
+        for ev in events:
+            self._on_event(ev)
+
+    def _on_event(self, ev: Event) -> None:
+        if ev == Event.LANDED:
+            self.send_statustext("Landed", SEV_INFO)
+            self._apply(ev)
+            if self.modes.is_landing:
+                self._apply(Event.DISARM, "landed")
+            else:
+                self.motors.desired = GROUND_IDLE
+        elif ev == Event.ESTIMATE_LOST:
+            self._estimate_lost()
+        elif ev == Event.ESTIMATE_OK:
+            self._apply(ev)
+            self.send_statustext("EKF failsafe cleared", SEV_WARNING)
+            self.controller.reset()
+        elif ev == Event.BLIND_TIMEOUT:
+            self._apply(ev, "EKF failsafe: blind descent ended")
+        elif ev == Event.IDLE_TIMEOUT:
+            self._apply(ev, "auto-disarm: armed on the ground without take-off")
+
+    def _estimate_lost(self) -> None:
         """The state estimate is lost in flight (no attitude, or stale): descend blind.
 
         With no attitude the loops cannot run; the motors then give a slightly sub-hover
         collective (FS_EKF_THRUST of the hover thrust) with no torque, so that the vehicle
         comes down instead of flying on its last command, and stop after FS_EKF_TIME. A
-        usable estimate ends it (the mode stays LAND). The full failsafe set (GCS, battery,
-        EKF variance, geofence) is a later issue.
+        usable estimate ends it (the mode stays LAND).
         """
-        if not self._est_failsafe:
-            self._est_failsafe = True
-            self._est_failsafe_us = now
-            self.send_statustext("EKF failsafe: estimate lost, descending")
-            if self.mode is not self.land_mode:
-                self.mode = self.land_mode
-                self.land_mode.enter(now, self.est, self._yaw())
-                self._log_mode()
-        elif now - self._est_failsafe_us > self.sys.fs_ekf_time * 1e6:
-            self.disarm(reason="EKF failsafe: blind descent ended", force=True)
+        if self.sup_state.phase != Phase.FLYING:
+            return
+        self._apply(Event.ESTIMATE_LOST)
+        self.send_statustext("EKF failsafe: estimate lost, descending", SEV_CRITICAL)
+        if self.modes.number != LAND:
+            self.modes.force(LAND, self.mode_context())
+            self._log_mode()
 
     def _task_flight_mode(self) -> None:
         now = self.hal.now_us()
-        if self._takeoff_pending is not None and self.spool_state == THROTTLE_UNLIMITED:
-            self._start_takeoff(now, self._takeoff_pending)
-            self._takeoff_pending = None
-        if self.flying:
-            traj = self.guided.trajectory
-            if (self.mode is self.guided and traj is not None and now < traj.t0_us + self._pos_period_us
-                    and not self._arm_is_stowed()):
-                # Interlock: a new leg waits, holding, until the arm has folded (it must be
-                # stowed above ARM_SPD_MAX, and moving off is no longer a hover).
-                traj.t0_us = now + self._pos_period_us
-            self.ref = self.mode.update(now, self.est)
+        ctx = self.mode_context(now)
+        if self.sup_state.phase == Phase.GROUND:
+            if self.modes.wants_flight(ctx):
+                self.motors.desired = THROTTLE_UNLIMITED
+                if self.motors.ready:
+                    self._apply(Event.TAKEOFF)
+                    ctx.flying = True
+            elif self.motors.desired == THROTTLE_UNLIMITED:
+                self.motors.desired = GROUND_IDLE  # the take-off was called off before lift-off
+        out = self.modes.update(ctx)
+        if isinstance(out, ManualSetpoint):
+            self.manual_sp = out
+            self.ref = hold_setpoint(now, self.est.pos_ned_m, out.yaw_rad)
         else:
-            self.ref = hold_setpoint(now, self.est.pos_ned_m, self._yaw())
+            self.manual_sp = None
+            self.ref = out
 
     def _control_active(self) -> bool:
-        return (self.armed and self.spool_state in (SPOOLING_UP, THROTTLE_UNLIMITED) and self.est.valid
-                and not self._est_failsafe)
+        return (self.sup_state.phase in (Phase.GROUND, Phase.FLYING) and self.motors.state in _CONTROLLED_SPOOL
+                and self.est.valid)
 
     def _task_position(self) -> None:
         now = self.hal.now_us()
         last, self._pos_us = self._pos_us, now
         period = 1.0 / POS_RATE_HZ
         dt = period if last is None else min(max((now - last) * 1e-6, 0.5 * period), 2.0 * period)
-        if self._control_active():
+        if not self._control_active():
+            return
+        if self.manual_sp is not None:
+            self.att_sp = self.gcs.manual_attitude(self.manual_sp, dt)
+        else:
             self.att_sp = self.controller.position(self.ref, self.est, dt)
 
     def _task_attitude(self) -> None:
         if self._control_active():
-            self.rate_sp = self.controller.attitude(self.att_sp, self.est, self.dt)
+            self.rate_sp = self.controller.attitude(self.att_sp, self.est, self.ahrs.dt)
 
     def _task_rate(self) -> None:
-        if self._control_active() and not self._est_failsafe:
-            out = self.controller.rate(self.rate_sp, self.est, self.dt, self.torque_ff_frd_nm)
+        phase = self.sup_state.phase
+        if self._control_active():
+            out = self.controller.rate(self.rate_sp, self.est, self.ahrs.dt, self.torque_ff_frd_nm)
             if math.isfinite(out.thrust_n + sum(out.torque_frd_nm)):
                 self.act_sp = out
             else:  # hold the last good demand; the mixer never sees a non-finite number
-                self.nonfinite_inputs += 1
-        elif self._est_failsafe and self.armed:
-            weight = (self.psc.mass + self.payload_kg) * GRAVITY_M_S2
-            self.act_sp = ActuatorSetpoint(self.hal.now_us(), self.sys.fs_ekf_thrust * weight, (0.0, 0.0, 0.0))
+                self.nonfinite_outputs += 1
+        elif phase == Phase.BLIND:
+            weight = (self.psc.mass + self.payload.mass_kg) * GRAVITY_M_S2
+            self.act_sp = ActuatorSetpoint(self.hal.now_us(), self.sup.fs_ekf_thrust * weight, (0.0, 0.0, 0.0))
 
     def _task_motors(self) -> None:
-        dt = self.dt
-        mot = self.mot
-        state = self.spool_state
-        if state != self.spool_desired or state in (SPOOLING_UP, SPOOLING_DOWN):
-            state, self._spool_ramp = spool_step(state, self.spool_desired, self._spool_ramp, dt, mot.spool_time)
-            self.spool_state = state
-        if state == SHUT_DOWN:
-            throttles = (0.0,) * 4
-            sat = NO_SATURATION
-        elif state == GROUND_IDLE:
-            throttles = (mot.spin_arm,) * 4
-            sat = NO_SATURATION
+        res = self.motors.output(self.act_sp, self.ahrs.dt, self.armed, self.flying, self.sup_state.land_maybe)
+        if res.reset_loops:
             self.controller.reset()
-        else:
-            res = mix(mot, self.act_sp.thrust_n, self.act_sp.torque_frd_nm, not self.land_maybe)
-            if self.land_maybe:  # touching down: no integrator may wind up against the ground
-                self.controller.relax_attitude()
-            sat = res.saturation
-            if state == THROTTLE_UNLIMITED:
-                throttles = res.throttle
-            else:  # spooling: blend from ground idle to the controller's demand
-                r = self._spool_ramp
-                throttles = tuple(mot.spin_arm + r * (max(u, mot.spin_min) - mot.spin_arm) for u in res.throttle)
-                if not self.flying:
-                    self.controller.reset()
-        self.saturation = sat
-        self.controller.set_saturation(sat)
-        self.motor_throttle = throttles
-        lo, span = mot.pwm_min, mot.pwm_max - mot.pwm_min
-        u0, u1, u2, u3 = throttles
-        pwm = (round(lo + span * min(max(u0, 0.0), 1.0)), round(lo + span * min(max(u1, 0.0), 1.0)),
-               round(lo + span * min(max(u2, 0.0), 1.0)), round(lo + span * min(max(u3, 0.0), 1.0)))
-        self.motor_pwm = pwm
-        self.hal.write_motors(pwm)
+        elif res.relax_attitude:  # touching down: no integrator may wind up against the ground
+            self.controller.relax_attitude()
+        self.controller.set_saturation(res.saturation)
 
-    def _arm_inputs(self, now: int, j: JointSample) -> ArmInputs:
+    def _flight_phase(self, now: int) -> FlightPhase:
         e = self.est
-        # Apparent gravity in the arm frame A (FRD-aligned): g − a of the vehicle, rotated into the body.
-        a = e.accel_ned_m_s2
-        g_body = quat_rotate_inv(e.att_q, (-a[0], -a[1], GRAVITY_M_S2 - a[2]))
         speed = math.hypot(e.vel_ned_m_s[0], e.vel_ned_m_s[1])
-        hovering = self.flying and self.mode is self.guided and self.guided.done(now) and speed < 0.5
-        taking_off = self._takeoff_pending is not None or (
-            self.flying and self.mode is self.guided and self._taking_off and not self.guided.done(now))
-        return ArmInputs(now, j.q_rad, j.qd_rad_s, self.payload_kg, g_body, hovering, taking_off,
-                         self.mode is self.land_mode, speed)
-
-    def _task_arm(self) -> None:
-        """Arm-servo manager: joint control, interlocks, and the coupling feed-forward."""
-        now = self.hal.now_us()
-        j = self.hal.read_joints()
-        if j is not None:
-            if all(math.isfinite(v) for v in (*j.q_rad, *j.qd_rad_s)):
-                self.joints = j
-            else:
-                self.nonfinite_inputs += 1
-        if not self.arm_params.enable:
-            self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
-            self.controller.set_external_force((0.0, 0.0, 0.0))
-            self.arm_out = None
-            return
-        j = self.joints
-        if j is None or now - j.t_us > ARM_FEEDBACK_TIMEOUT_US:
-            self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
-            self.controller.set_external_force((0.0, 0.0, 0.0))
-            if self.arm_out is not None:
-                self.send_statustext("Arm: servo feedback lost")
-            self.arm_out = None  # nothing is known of the arm: arming and take-off are refused
-            return
-        if self.arm_mgr is None:
-            self.arm_mgr = ArmServoManager(self.arm_params, now, j.q_rad)
-        cmd, self._arm_cmd = self._arm_cmd, None
-        inputs = self._arm_inputs(now, j)
-        out = self.arm_mgr.update(inputs, cmd)
-        self.arm_out = out
-        if out.reply is not None and cmd is not None:
-            self.arm_replies.append((cmd, out.reply.result))
-            if out.reply.reason:
-                self.send_statustext(f"Arm: {out.reply.reason}")
-        self.arm_replies.extend(out.completed)
-        st = out.status
-        # The vehicle must cancel the moment the arm puts on it (gravity and reaction).
-        m = st.moment_frd_nm
-        if self.arm_ff_enabled:
-            self.torque_ff_frd_nm = (-m[0], -m[1], -m[2])
-            # Reaction force beyond the arm's and package's weight (already in the mass the
-            # thrust loop uses), rotated into NED, for the thrust vector.
-            f, g, ma = st.force_frd_n, inputs.g_arm_m_s2, st.mass_kg
-            dyn_frd = (f[0] - ma * g[0], f[1] - ma * g[1], f[2] - ma * g[2])
-            self.controller.set_external_force(quat_rotate(self.est.att_q, dyn_frd))
+        mode = self.modes.current
+        hovering_mode = getattr(mode, "hovering", None)
+        if hovering_mode is not None:
+            hover = bool(hovering_mode(now))
         else:
-            self.torque_ff_frd_nm = (0.0, 0.0, 0.0)
-            self.controller.set_external_force((0.0, 0.0, 0.0))
-        pwm = out.servo.pwm_us
-        self.hal.write_servos({SERVO_ARM_J1: pwm[0], SERVO_ARM_J1 + 1: pwm[1], SERVO_ARM_J1 + 2: pwm[2],
-                               SERVO_ARM_J1 + 3: pwm[3]})
+            hover = mode is self.guided and self.guided.done(now)
+        hovering = self.flying and hover and speed < HOVER_SPEED_M_S
+        taking_off = (self.sup_state.phase == Phase.GROUND and self.motors.desired == THROTTLE_UNLIMITED) or (
+            self.flying and bool(getattr(mode, "taking_off", False)))
+        return FlightPhase(hovering, taking_off, self.modes.is_landing)
+
+    def _task_manipulator(self) -> None:
+        now = self.hal.now_us()
+        out = self.payload.update_manip(now, self.hal.read_joints(), self.est, self._flight_phase(now))
+        self.torque_ff_frd_nm = out.torque_ff_frd_nm
+        self.controller.set_external_force(out.force_ned_n)
+        self.arm_replies.extend(self.payload.take_manip_replies())
 
     def _task_gripper(self) -> None:
-        if not self.grip_params.enable and self.payload_kg == 0.0 and self.gripper.state == GripState.IDLE:
-            return  # no gripper fitted: nothing to drive (its output stays at the boot value)
-        now = self.hal.now_us()
-        j = self.joints
-        fb = None
-        if j is not None and self.grip_params.fb_type == 1:
-            fb = GripFeedback(holding=j.jaw_holding, open=j.jaw_gap_m > GRIP_OPEN_GAP_M)
-        st = self.gripper.update(now, fb)
-        held = self.arm_params.pkg_mass if st.holding else 0.0
-        if held != self.payload_kg:
+        mass = self.payload.update_gripper(self.hal.now_us())
+        if mass is not None:
             # Mass change at grasp and release goes straight into the thrust loop.
-            self.payload_kg = held
-            self.controller.set_payload_mass(held)
-        self.hal.write_servos({SERVO_GRIPPER: st.pwm_us})
-
-    def _task_land_detector(self) -> None:
-        """Landed when thrust is at its lower limit (or below a quarter of hover) and the vehicle is still."""
-        now = self.hal.now_us()
-        if not self.armed:
-            self._landed_since_us = None
-            return
-        if not self.flying:
-            delay = self.sys.disarm_delay
-            if (delay > 0 and self._takeoff_pending is None
-                    and now - self._armed_us > delay * 1e6 and self.spool_desired == GROUND_IDLE):
-                self.disarm(reason="auto-disarm: armed on the ground without take-off")
-            return
-        weight = self.psc.mass * GRAVITY_M_S2
-        low_thrust = self.saturation.thrust_neg or self.act_sp.thrust_n < 0.25 * weight
-        still = all(abs(v) < 0.3 for v in self.est.vel_ned_m_s)
-        descending_mode = self.mode is self.land_mode
-        # "Maybe landed" (ArduCopter's land_complete_maybe): low thrust while descending in
-        # LAND; the mixer then keeps thrust over attitude and the loops stop integrating.
-        self.land_maybe = low_thrust and descending_mode
-        if low_thrust and still and descending_mode:
-            if self._landed_since_us is None:
-                self._landed_since_us = now
-            elif now - self._landed_since_us >= self.sys.land_trigger_s * 1e6:
-                self.flying = False
-                self.send_statustext("Landed")
-                self.disarm(reason="landed")
-        else:
-            self._landed_since_us = None
+            self.controller.set_payload_mass(mass)
 
     def _task_battery(self) -> None:
         b = self.hal.read_battery()
@@ -503,84 +514,62 @@ class Copter:
         droll, dpitch, dyaw = quat_to_euler(self.att_sp.q_d)
         self.log.write("ATT", (now, roll, pitch, yaw, droll, dpitch, dyaw, self.act_sp.thrust_n))
         self.log.write("RATE", (now, *e.rate_frd_rad_s, *self.rate_sp.rate_frd_rad_s))
-        s = self.saturation
+        s = self.motors.saturation
         sat_bits = (s.roll_pos | s.roll_neg) | (s.pitch_pos | s.pitch_neg) << 1 | (s.yaw_pos | s.yaw_neg) << 2 \
             | (s.thrust_pos | s.thrust_neg) << 3
-        self.log.write("MOT", (now, *self.motor_pwm, sat_bits))
+        self.log.write("MOT", (now, *self.motors.pwm, sat_bits))
         if self.battery is not None:
             b = self.battery
             self.log.write("BAT", (now, b.voltage_v, b.current_a, b.consumed_mah))
-        if self.arm_out is not None:
-            st = self.arm_out.status
-            self.log.write("ARM", (now, int(st.mode), *st.q_rad, *st.q_ref_rad, self.payload_kg,
-                                   int(self.gripper.state)))
+        out = self.payload.manip_out
+        if out is not None:
+            st = out.status
+            self.log.write("ARM", (now, int(st.mode), *st.q_rad, *st.q_ref_rad, self.payload.mass_kg,
+                                   int(self.payload.gripper.state)))
 
     def _task_param_save(self) -> None:
         if self._params_dirty:
             self._params_dirty = False
             self.params.save(self.hal)
 
-    # ---------------------------------------------------------------- state helpers
-    def _yaw(self) -> float:
-        return quat_to_euler(self.est.att_q)[2]
-
-    def health(self) -> EstimatorHealth:
-        return self.estimator.health()
-
-    def _log_mode(self) -> None:
-        self.log.write("MODE", (self.hal.now_us(), self.mode.number, int(self.armed), int(self.flying)))
-
     # ---------------------------------------------------------------- commands
-    def arm(self) -> None:
-        """Arm (motors to ground idle) after the pre-arm checks; raises CommandError with the reason."""
+    def prearm_check(self) -> tuple[bool, str]:
+        """The arming checks now: (ok, reason)."""
+        h = self.estimator.health()
+        manip_ok, manip_reason = self.payload.interlock("PreArm")
+        mode = self.modes.current
+        return arming_checks(ArmingInputs(h.arm_ready, h.reason, self.est.valid, self.mot.pwm_min, self.mot.pwm_max,
+                                          MODE_TABLE[mode.number].allows_arming, mode.name, manip_ok,
+                                          manip_reason.removeprefix("PreArm: ")))
+
+    def arm(self, force: bool = False) -> None:
+        """Arm (motors to ground idle) after the pre-arm checks; raises CommandError with the reason.
+
+        ``force`` skips the checks (MAVLink's 21196 magic), except that a valid estimate is
+        always needed: without an attitude the vehicle cannot fly at all.
+        """
         if self.armed:
             return
-        h = self.estimator.health()
-        if not h.arm_ready:
-            raise CommandError(f"PreArm: estimator not ready: {h.reason or 'unhealthy'}")
-        if self.mot.pwm_min >= self.mot.pwm_max:
-            raise CommandError("PreArm: MOT_PWM_MIN must be below MOT_PWM_MAX")
-        self._arm_interlock("PreArm")
-        if not self.est.valid:
-            raise CommandError("PreArm: no valid state estimate")
-        self.armed = True
-        self.flying = False
-        self._armed_us = self.hal.now_us()
-        self.spool_desired = GROUND_IDLE
-        self.controller.reset()
-        self.mode.enter(self.hal.now_us(), self.est, self._yaw())
-        self._log_mode()
-
-    def _arm_is_stowed(self) -> bool:
-        return not self.arm_params.enable or (self.arm_out is not None and self.arm_out.status.stowed)
-
-    def _arm_interlock(self, what: str) -> None:
-        """Arming, take-off and landing need the arm present, healthy and stowed."""
-        if not self.arm_params.enable:
-            return
-        if self.arm_out is None:
-            raise CommandError(f"{what}: arm enabled but no servo feedback (ARM_ENABLE = 0 if not fitted)")
-        ok, reason = prearm_check(self.arm_out.status)
-        if not ok:
-            raise CommandError(f"{what}: {reason}")
-
-    # ---------------------------------------------------------------- arm and gripper commands
-    def arm_reach(self, target_arm_m: tuple[float, float, float], psi_rad: float = math.pi / 2,
-                  elbow: int = 1) -> None:
-        """Move the gripper to a point of the arm frame A (FRD-aligned, m); only while hovering."""
-        self._arm_cmd = ArmCommand(ArmCommandKind.REACH_POINT, target_arm_m, psi_rad, elbow)
-
-    def arm_joints(self, q_rad: tuple[float, float, float, float]) -> None:
-        """Move the arm to joint angles θ1..θ4 (rad)."""
-        self._arm_cmd = ArmCommand(ArmCommandKind.REACH_JOINTS, q_target_rad=q_rad)
-
-    def arm_stow(self) -> None:
-        self._arm_cmd = ArmCommand(ArmCommandKind.STOW)
-
-    def grip(self, grab: bool) -> GripResult:
-        """DO_GRIPPER: grab (True) or release; the result is final only once the gripper confirms."""
+        ok, reason = self.prearm_check()
+        if not ok and not (force and self.est.valid):
+            raise CommandError(reason)
         now = self.hal.now_us()
-        return self.gripper.grab(now) if grab else self.gripper.release(now)
+        self._apply(Event.ARM)
+        self.motors.desired = GROUND_IDLE
+        self.controller.reset()
+        self.set_home_here()
+        self.modes.current.enter(self.mode_context(now))
+        self.send_statustext("Arming motors", SEV_INFO)
+
+    def set_home_here(self) -> None:
+        """Home is where the vehicle is (ArduPilot sets it at arming)."""
+        self.home_ned_m = self.est.pos_ned_m
+        self.home_yaw_rad = self._yaw()
+
+    def set_home(self, pos_ned_m: Vec3) -> None:
+        if not all(math.isfinite(v) for v in pos_ned_m):
+            raise CommandError("home position is not finite", temporary=False)
+        self.home_ned_m = pos_ned_m
 
     def disarm(self, reason: str = "commanded", force: bool = False) -> None:
         """Disarm; refused in flight unless forced."""
@@ -588,77 +577,72 @@ class Copter:
             return
         if self.flying and not force:
             raise CommandError("Disarm refused: vehicle is flying (use force)")
-        self.armed = False
-        self.flying = False
-        self.land_maybe = False
-        self.spool_desired = SHUT_DOWN
-        self.spool_state = SHUT_DOWN
-        self._spool_ramp = 0.0
-        self._takeoff_pending = None
-        self.send_statustext(f"Disarmed: {reason}")
-        if self._estimator_change_pending:
-            self._estimator_change_pending = False
-            self.estimator = self._make_estimator()
-        self._log_mode()
+        self._apply(Event.DISARM, reason)
 
     def set_mode(self, number: int) -> None:
         """Switch flight mode by ArduCopter number; raises CommandError if unknown or not allowed."""
-        mode = self.modes.get(number)
-        if mode is None:
-            raise CommandError(f"mode {number} is not available (have {sorted(self.modes)})")
-        if mode.requires_position and not self.est.valid:
-            raise CommandError(f"{mode.name} needs a position estimate")
-        self.mode = mode
-        mode.enter(self.hal.now_us(), self.est, self._yaw())
-        self._log_mode()
+        outcome = self.modes.request(number, self.mode_conditions(), self.mode_context())
+        if outcome == ModeChange.UNKNOWN_MODE:
+            raise CommandError(f"mode {number} is not available (have {sorted(self.modes.modes)})", temporary=False)
+        if outcome not in (ModeChange.CHANGED, ModeChange.UNCHANGED):
+            raise CommandError(f"{MODE_NAMES.get(number, number)} {outcome.value}")
+        if outcome == ModeChange.CHANGED:
+            self._log_mode()
 
     def takeoff(self, alt_m: float) -> None:
         """GUIDED take-off to ``alt_m`` above the current position; needs armed on the ground."""
         if not (math.isfinite(alt_m) and 0.1 <= alt_m <= 500.0):
-            raise CommandError(f"take-off altitude {alt_m} m must be within 0.1 … 500 m")
+            raise CommandError(f"take-off altitude {alt_m} m must be within 0.1 … 500 m", temporary=False)
         if not self.armed:
             raise CommandError("take-off refused: not armed")
-        if self.mode is not self.guided:
+        if self.modes.current is not self.guided:
             raise CommandError("take-off needs GUIDED mode")
         if self.flying:
             raise CommandError("take-off refused: already flying")
-        self._arm_interlock("take-off refused")
-        self._takeoff_pending = alt_m
-        self.spool_desired = THROTTLE_UNLIMITED
-
-    def _start_takeoff(self, now: int, alt_m: float) -> None:
-        p = self.est.pos_ned_m
-        yaw = self._yaw()
-        start = Waypoint(p, yaw)
-        top = Waypoint((p[0], p[1], p[2] - alt_m), yaw)
-        self.guided.set_trajectory(Trajectory(start, [top], Limits.from_params(self.wpnav), now))
-        self.flying = True
-        self._taking_off = True
-        self._log_mode()
+        ok, reason = self.payload.interlock("take-off refused")
+        if not ok:
+            raise CommandError(reason)
+        self.guided.takeoff(alt_m)
 
     def fly_waypoints(self, waypoints: list[Waypoint], speed_m_s: float | None = None,
-                      hold_start_s: float = 0.0) -> Trajectory:
+                      hold_start_s: float = 0.0) -> None:
         """GUIDED: fly through ``waypoints`` (NED) from the current reference, stopping at each."""
-        if not self.flying or self.mode is not self.guided:
+        if not self.flying or self.modes.current is not self.guided:
             raise CommandError("waypoints need GUIDED mode and a flying vehicle")
         if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0.0):
-            raise CommandError(f"speed {speed_m_s} m/s must be a positive number")
+            raise CommandError(f"speed {speed_m_s} m/s must be a positive number", temporary=False)
         if not waypoints:
-            raise CommandError("no waypoints given")
-        now = self.hal.now_us()
-        here = self.ref
+            raise CommandError("no waypoints given", temporary=False)
         try:
-            start = Waypoint(here.pos_ned_m, here.yaw_rad, hold_start_s)
-            traj = Trajectory(start, waypoints, Limits.from_params(self.wpnav, speed_m_s), now)
+            self.guided.fly_waypoints(waypoints, speed_m_s, hold_start_s)
         except ValueError as err:
-            raise CommandError(str(err)) from None
-        self.guided.set_trajectory(traj)
-        self._taking_off = False
-        return traj
+            raise CommandError(str(err), temporary=False) from None
 
     def land(self) -> None:
         """Switch to LAND."""
-        self.set_mode(LandMode.number)
+        self.set_mode(LAND)
 
     def reference(self) -> TrajectorySetpoint:
         return self.ref
+
+    # ---------------------------------------------------------------- payload commands
+    def manip_reach(self, target_arm_m: Vec3, psi_rad: float = math.pi / 2, elbow: int = 1) -> None:
+        """Move the gripper to a point of the arm frame A (FRD-aligned, m); only while hovering."""
+        self.payload.manip_reach(target_arm_m, psi_rad, elbow)
+
+    def manip_joints(self, q_rad: tuple[float, float, float, float]) -> None:
+        self.payload.manip_joints(q_rad)
+
+    def manip_stow(self) -> None:
+        self.payload.manip_stow()
+
+    def grip(self, grab: bool) -> GripResult:
+        """DO_GRIPPER: grab (True) or release; the result is final only once the gripper confirms."""
+        return self.payload.grip(self.hal.now_us(), grab)
+
+    @property
+    def manip_holding(self) -> bool:
+        out = self.payload.manip_out
+        return out is not None and out.status.mode == ArmMode.HOLDING
+
+

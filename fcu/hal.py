@@ -21,6 +21,8 @@ Contract:
   channel (``0 .. link_channels() - 1``: a serial port, a radio, a TCP client, a UDP
   peer); the MAVLink codec in ``fcu/mavlink/`` frames them, one parser per channel.
   ``link_read`` never blocks; ``link_write`` queues (a full queue drops, as a UART does).
+- ``gnss_origin`` is the geodetic point that the GNSS samples' local NED frame is about;
+  the FCU uses it to speak latitude and longitude to ground stations (``fcu/geo.py``).
 - ``truth_state`` exists only in simulation (ArduPilot's SITL "AHRS_EKF_TYPE 10"
   idea); a real board returns ``None``.
 """
@@ -30,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Protocol, runtime_checkable
 
+from fcu.geo import GeoPoint
 from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
 
 SERVO_ARM_J1 = 5  # θ1 base yaw; θ2, θ3, θ4 on 6, 7, 8
@@ -83,6 +86,11 @@ class Hal(Protocol):
         """Queue ``data`` for sending on ``channel``."""
         ...
 
+    def gnss_origin(self) -> GeoPoint | None:
+        """Geodetic position of the local NED origin that GNSS samples are given about (the
+        receiver's datum; ArduPilot's EKF origin), or None before the receiver has one."""
+        ...
+
     def truth_state(self) -> VehicleState | None: ...
 
 
@@ -97,3 +105,71 @@ class MemoryStorage:
 
     def storage_write(self, name: str, data: bytes) -> None:
         self._blobs[name] = bytes(data)
+
+
+class NullHal(MemoryStorage):
+    """A board with nothing connected: a clock the caller advances, no samples, outputs kept.
+
+    For unit tests that build the whole vehicle without a simulator, and for tools that
+    only need the parameter registry. ``t_us`` is the clock; ``n_links`` byte links are
+    plain buffers (``rx`` is what the vehicle will read, ``tx`` what it wrote).
+    """
+
+    def __init__(self, n_links: int = 0) -> None:
+        super().__init__()
+        self.t_us = 0
+        self.motor_pwm: tuple[int, ...] = ()
+        self.servo_pwm: dict[int, int] = {}
+        self.rx = [bytearray() for _ in range(n_links)]
+        self.tx = [bytearray() for _ in range(n_links)]
+        self.origin: GeoPoint | None = None
+        self._cpu_ns = 0
+
+    def now_us(self) -> int:
+        return self.t_us
+
+    def cpu_time_ns(self) -> int:
+        self._cpu_ns += 1000
+        return self._cpu_ns
+
+    def read_imu(self) -> None:
+        return None
+
+    def read_gnss(self) -> None:
+        return None
+
+    def read_baro(self) -> None:
+        return None
+
+    def read_mag(self) -> None:
+        return None
+
+    def read_battery(self) -> None:
+        return None
+
+    def read_joints(self) -> None:
+        return None
+
+    def write_motors(self, pwm_us: Sequence[int]) -> None:
+        self.motor_pwm = tuple(pwm_us)
+
+    def write_servos(self, pwm_us: Mapping[int, int]) -> None:
+        self.servo_pwm.update(pwm_us)
+
+    def link_channels(self) -> int:
+        return len(self.rx)
+
+    def link_read(self, channel: int, max_bytes: int) -> bytes:
+        buf = self.rx[channel]
+        data = bytes(buf[:max_bytes])
+        del buf[:max_bytes]
+        return data
+
+    def link_write(self, channel: int, data: bytes) -> None:
+        self.tx[channel] += data
+
+    def gnss_origin(self) -> GeoPoint | None:
+        return self.origin
+
+    def truth_state(self) -> None:
+        return None

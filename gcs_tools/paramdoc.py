@@ -11,27 +11,15 @@ import sys
 from pathlib import Path
 
 from fcu.copter import Copter
+from fcu.hal import NullHal
 from fcu.params import ParamRegistry
 from gcs_tools.files import atomic_write_text
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 
 
-class _NullHal:
-    """Just enough of a HAL to build the registry (no sensors, no storage)."""
-
-    def now_us(self) -> int:
-        return 0
-
-    def cpu_time_ns(self) -> int:
-        return 0
-
-    def storage_read(self, name: str) -> bytes | None:
-        return None
-
-
 def registry() -> ParamRegistry:
-    return Copter(_NullHal(), load_params=False).params  # type: ignore[arg-type]
+    return Copter(NullHal(), load_params=False).params
 
 
 def render() -> str:

@@ -40,7 +40,7 @@ def test_boots_stowed_with_package_mass_and_refuses_arming_without_feedback():
         assert c.gripper.state == GripState.GRABBED
         sim.hal.joints = None  # servo bus unplugged
         sim.run_for(1.5)
-        c.arm_out = None
+        assert c.arm_out is None  # feedback older than 1 s: nothing is known of the arm
         with pytest.raises(CommandError, match="no servo feedback"):
             c.arm()
     finally:
@@ -54,13 +54,13 @@ def test_reach_is_refused_unless_hovering_and_the_arm_stows_itself_above_the_spe
         z = c.ref.pos_ned_m[2]
         c.fly_waypoints([Waypoint((15.0, 0.0, z), c.ref.yaw_rad)], 3.0)
         sim.run_for(3.0)  # moving at up to 3 m/s
-        c.arm_reach((0.35, 0.0, 0.70))
+        c.manip_reach((0.35, 0.0, 0.70))
         sim.run_for(0.05)
         assert c.arm_replies[-1][1] == ArmResult.TEMPORARILY_REJECTED
         assert c.arm_out.status.stowed
         sim.run_until(lambda: c.guided.done(sim.t_us), 30.0)
         sim.run_for(1.0)
-        c.arm_reach((0.35, 0.0, 0.70))
+        c.manip_reach((0.35, 0.0, 0.70))
         sim.run_until(lambda: c.arm_out.status.mode is ArmMode.HOLDING, 15.0)
         assert c.arm_replies[-1][1] == ArmResult.ACCEPTED
         # Now fly off: leaving the hover folds the arm first; the leg waits for it.

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from fcu.copter import CommandError
-from fcu.modes import LandMode
+from fcu.modes.land import LandMode
 from fcu.trajectory import Waypoint
 from sitl.runner import SimConfig, Simulation
 
@@ -32,9 +32,9 @@ def test_imu_loss_in_flight_triggers_a_blind_descent_not_a_frozen_command(hoveri
     assert any("EKF failsafe" in t for _, t in c.statustext)
     assert isinstance(c.mode, LandMode)
     weight = (c.psc.mass + c.payload_kg) * 9.80665
-    assert c.act_sp.thrust_n == pytest.approx(c.sys.fs_ekf_thrust * weight)
+    assert c.act_sp.thrust_n == pytest.approx(c.sup.fs_ekf_thrust * weight)
     assert c.act_sp.torque_frd_nm == (0.0, 0.0, 0.0)
-    sim.run_until(lambda: not c.armed, c.sys.fs_ekf_time + 2.0)
+    sim.run_until(lambda: not c.armed, c.sup.fs_ekf_time + 2.0)
     assert any("blind descent ended" in t for _, t in c.statustext)
     assert sim.physics.truth().pos_ned_m[2] > -sim.physics.rest_height_m - 0.3  # it came down
     assert {n: st.last_error for n, st in c.scheduler.stats().items() if st.errors} == {}
@@ -54,7 +54,7 @@ def test_nan_in_the_rate_estimate_is_counted_and_does_not_drop_the_vehicle(hover
     worst = [0.0]
     sim.observers.append(lambda s: worst.__setitem__(0, max(worst[0], abs(s.physics.truth().pos_ned_m[2] - z0))))
     sim.run_for(2.0)
-    assert c.nonfinite_inputs >= 30  # 0.1 s of 400 Hz ticks, each counted
+    assert c.ahrs.nonfinite_estimates >= 30  # 0.1 s of 400 Hz ticks, each counted
     assert worst[0] < 0.05
     assert all(math.isfinite(v) for v in c.est.rate_frd_rad_s)
 
