@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from fcu.ahrs import Ahrs
-from fcu.arm.gripper import GripperParams, GripResult
+from fcu.arm.gripper import GripperParams, GripResult, GripState
 from fcu.arm.servo_manager import ArmMode, ArmParams, ArmResult
 from fcu.control.attitude import AttitudeParams
 from fcu.control.controller import FlightController, PidCascade
@@ -37,9 +37,10 @@ from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import Estimator, EstimatorHealth
 from fcu.estimation.truth import TruthEstimator
-from fcu.geo import GeoPoint, ned_to_geo
+from fcu.geo import GeoPoint, geo_to_ned, ned_to_geo
 from fcu.geometry import quat_to_euler
 from fcu.log import FlightLog
+from fcu.mavlink.params import mavlink_param_groups
 from fcu.messages import (
     ActuatorSetpoint,
     AttitudeSetpoint,
@@ -48,6 +49,9 @@ from fcu.messages import (
     TrajectorySetpoint,
     Vec3,
 )
+from fcu.mission.items import MissionItem
+from fcu.mission.store import MissionStore
+from fcu.modes.auto import AutoMode, AutoParams
 from fcu.modes.base import (
     GUIDED,
     LAND,
@@ -142,9 +146,14 @@ class Copter:
         self.wpnav = reg.add_group(WpnavParams(), "Waypoint navigation (WPNAV)")
         self.land_params = reg.add_group(LandParams(), "Landing (LAND)")
         self.rtl_params = reg.add_group(RtlParams(), "Return to launch (RTL)")
+        self.auto_params = reg.add_group(AutoParams(), "Missions (AUTO)")
         self.ekf_params = reg.add_group(EkfParams(), "State estimator (EK3)")
         self.arm_params = reg.add_group(ArmParams(), "Robotic arm, the manipulator (ARM)")
         self.grip_params = reg.add_group(GripperParams(), "Gripper (GRIP)")
+        groups = [reg.add_group(group, title) for title, group in mavlink_param_groups(hal.link_channels())]
+        self.mav_params, self.stream_rates = groups[0], groups[1:]
+        self.rc_receiver = None
+        self._manual = self._no_manual  # the pilot modes' attitude law, set by fcu.modes.extra
         self._extra_modes = self._add_optional_groups(reg)
         self.param_problems: list[str] = []
         for name, value in (defaults or {}).items():
@@ -162,12 +171,19 @@ class Copter:
         self.controller: FlightController = PidCascade(self.psc, self.atc, self.rat)
         self.ahrs = Ahrs(hal, self._make_estimator(), _MAIN_PERIOD_S)
         self.motors = Motors(self.mot, hal.write_motors)
-        self.payload = Payload(self.arm_params, self.grip_params, hal.write_servos,
+        self._servo_pwm: dict[int, int] = {}
+        self.payload = Payload(self.arm_params, self.grip_params, self._write_servos,
                                lambda text: self.send_statustext(text, SEV_WARNING))
         self.guided = GuidedMode(self.wpnav)
         self.land_mode = LandMode(self.land_params)
         self.rtl = RtlMode(self.rtl_params, self.wpnav, self.land_params)
-        modes = [self.guided, self.land_mode, self.rtl, *self._extra_modes]
+        self.mission = MissionStore(hal)
+        problem = self.mission.load()
+        if problem:
+            self.param_problems.append(f"mission: {problem}")
+        self.auto = AutoMode(self.auto_params, self.wpnav, self.land_params, self.rtl_params,
+                             lambda: self.mission.items, self)
+        modes = [self.guided, self.land_mode, self.rtl, self.auto, *self._extra_modes]
         initial = self.sys.initial_mode if any(m.number == self.sys.initial_mode for m in modes) else GUIDED
         self.modes = ModeManager(modes, initial)
         self.sup_state = SupervisorState()
@@ -186,13 +202,15 @@ class Copter:
         self.torque_ff_frd_nm: Vec3 = (0.0, 0.0, 0.0)
         self.battery: BatterySample | None = None
         self.nonfinite_outputs = 0
+        self.servo_out: dict[int, int] = {}  # DO_SET_SERVO outputs (channel -> µs)
+        self.reboots = 0
         self._pos_us: int | None = None
         self.arm_replies: list[tuple[object, ArmResult]] = []
 
         # ---- the ground-station side (imported here: it needs the vehicle built)
         from fcu.gcs import GcsServices
 
-        self.gcs = GcsServices(self)
+        self.gcs = GcsServices(self, self.mav_params, self.stream_rates)
 
         self.TASKS = [
             # name, function, rate Hz, budget µs: the main loop, in data-flow order
@@ -223,6 +241,14 @@ class Copter:
         from fcu.modes.extra import build_extra_modes
 
         return build_extra_modes(self, reg)
+
+    def _write_servos(self, pwm_us: Mapping[int, int]) -> None:
+        self._servo_pwm.update(pwm_us)
+        self.hal.write_servos(pwm_us)
+
+    def hal_servo_outputs(self) -> dict[int, int]:
+        """The last pulse written to every non-motor output (channel → µs)."""
+        return self._servo_pwm
 
     def _make_estimator(self) -> Estimator:
         if self.sys.ekf_type == EKF_TYPE_TRUTH:
@@ -320,7 +346,7 @@ class Copter:
         now = self.hal.now_us() if now is None else now
         p = self.payload
         return ModeContext(now, self.est, self._yaw(), self.rc, self.home_ned_m, self.flying, p.busy,
-                           p.manip_stowed)
+                           p.manip_stowed, self.armed)
 
     def mode_conditions(self) -> ModeConditions:
         return ModeConditions(position_ok=self.est.valid, armed=self.armed, flying=self.flying,
@@ -417,6 +443,8 @@ class Copter:
 
     def _task_flight_mode(self) -> None:
         now = self.hal.now_us()
+        if self.rc_receiver is not None:
+            self.rc = self.rc_receiver.read(now)
         ctx = self.mode_context(now)
         if self.sup_state.phase == Phase.GROUND:
             if self.modes.wants_flight(ctx):
@@ -645,4 +673,104 @@ class Copter:
         out = self.payload.manip_out
         return out is not None and out.status.mode == ArmMode.HOLDING
 
+    # ---------------------------------------------------------------- services for AUTO (AutoServices)
+    def location_ned(self, item: MissionItem) -> Vec3 | None:
+        """A mission item's position as local NED (m): latitude/longitude through the GNSS origin,
+        altitude relative to home for the _RELATIVE_ALT frames, AMSL for GLOBAL."""
+        from fcu.mission import items as mi
 
+        origin = self.origin()
+        if origin is None:
+            return None
+        if item.frame in mi.RELATIVE_FRAMES:
+            home = self.home_ned_m if self.home_ned_m is not None else self.est.pos_ned_m
+            alt_amsl = origin.alt_amsl_m - home[2] + item.z
+        elif item.frame in mi.ABSOLUTE_FRAMES:
+            alt_amsl = item.z
+        else:
+            return None
+        return geo_to_ned(origin, item.x / mi.DEG_E7, item.y / mi.DEG_E7, alt_amsl)
+
+    def takeoff_allowed(self) -> tuple[bool, str]:
+        if not self.armed:
+            return False, "take-off refused: not armed"
+        return self.payload.interlock("take-off refused")
+
+    def gripper_state(self) -> GripState:
+        return self.payload.gripper.state
+
+    def manip_result(self) -> str:
+        """'' or 'moving' while a manipulator command runs; 'holding' / 'stowed' when done; else the failure."""
+        p = self.payload
+        if p.last_manip_result is not None and p.last_manip_result not in (ArmResult.ACCEPTED, ArmResult.IN_PROGRESS):
+            return f"command {p.last_manip_result.name.lower()}"
+        if p.manip_moving:
+            return "moving"
+        out = p.manip_out
+        if out is None:
+            return "no servo feedback"
+        if out.status.stowed:
+            return "stowed"
+        if out.status.mode == ArmMode.HOLDING:
+            return "holding"
+        return f"arm {out.status.mode.name.lower()}"
+
+    def set_servo(self, channel: int, pwm_us: int) -> str:
+        """DO_SET_SERVO on a free output; the motors (1-4), the arm (5-8) and the gripper (9) are refused."""
+        if not 1 <= channel <= 16:
+            return f"servo channel {channel} must be 1..16"
+        if channel <= 4:
+            return f"servo {channel} drives a motor"
+        if channel <= 9 and (self.arm_params.enable or self.grip_params.enable):
+            return f"servo {channel} drives the arm or gripper"
+        if not 500 <= pwm_us <= 2500:
+            return f"servo PWM {pwm_us} must be 500..2500 us"
+        self._write_servos({channel: pwm_us})
+        self.servo_out[channel] = pwm_us
+        return ""
+
+    def set_home_at(self, pos_ned_m: Vec3 | None) -> None:
+        if pos_ned_m is None:
+            self.set_home_here()
+        else:
+            self.set_home(pos_ned_m)
+
+    def thrust_n(self) -> float:
+        return self.act_sp.thrust_n
+
+    def mission_statustext(self, text: str) -> None:
+        self.send_statustext(text, SEV_INFO)
+
+    # ---------------------------------------------------------------- reboot
+    def request_reboot(self) -> None:
+        """PREFLIGHT_REBOOT_SHUTDOWN (disarmed): save the parameters and start afresh.
+
+        What a reboot resets on a board is reset here: the estimator (it aligns again),
+        the flight mode (INITIAL_MODE), home, the mission's progress, the manipulator
+        manager and the gripper state, the controllers. The parameters and the mission are
+        re-read from storage. The simulated world (and the package in the gripper) goes on.
+        """
+        if self.armed:
+            raise CommandError("reboot refused: armed")
+        self.send_statustext("Rebooting", SEV_INFO)
+        self.params.save(self.hal)
+        self.param_problems += self.params.load(self.hal)
+        self.mission.load()
+        self.ahrs.estimator = self._make_estimator()
+        self.ahrs.est = self.ahrs.est._replace(valid=False)
+        self.controller.reset()
+        self.home_ned_m = None
+        self.sup_state = SupervisorState()
+        self.payload.manip = None
+        self.auto.runner.mission_changed()
+        ctx = self.mode_context()
+        number = self.sys.initial_mode if self.sys.initial_mode in self.modes.modes else GUIDED
+        self.modes.force(number, ctx)
+        self.reboots += 1
+
+    def _no_manual(self, sp: ManualSetpoint, dt: float) -> AttitudeSetpoint:
+        return self.att_sp
+
+    def manual_attitude(self, sp: ManualSetpoint, dt: float) -> AttitudeSetpoint:
+        """A pilot mode's setpoint as an attitude setpoint (see :mod:`fcu.modes.extra`)."""
+        return self._manual(sp, dt)

@@ -1,27 +1,203 @@
-"""The vehicle's ground-station services: MAVLink link, parameters, missions, commands, telemetry."""
+"""The vehicle's ground-station services: everything MAVLink, wired to the vehicle's parts.
+
+One :class:`~fcu.mavlink.link.GcsLink` carries every HAL byte link; its handler table is
+filled here by the services that own each protocol:
+
+- parameters (:mod:`fcu.mavlink.param_protocol`): list, read, set, C-cast floats;
+- missions (:mod:`fcu.mavlink.mission_protocol`): upload, download, clear, set current;
+- commands, SET_MODE and GUIDED targets (:mod:`fcu.mavlink.commands`);
+- telemetry streams, REQUEST_DATA_STREAM, TIMESYNC (:mod:`fcu.mavlink.telemetry`);
+- RC input (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL) when the pilot modes are built.
+
+Two scheduler rows run it: ``gcs_receive`` first in the tick (every byte that arrived is
+parsed and handled, so a mission item is answered by the next request in the same tick)
+and ``gcs_send`` last (MISSION_ITEM_REACHED, deferred acknowledgements, upload time-outs,
+STATUSTEXT, then the streams that are due). The :class:`~fcu.status.VehicleStatus`
+snapshot is built only on ticks where something is to be sent.
+"""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from fcu.arm.servo_manager import ArmMode
+from fcu.mavlink.commands import CommandHandler
 from fcu.mavlink.link import GcsLink
+from fcu.mavlink.mission_protocol import MissionProtocol
+from fcu.mavlink.param_protocol import ParamProtocol
+from fcu.mavlink.telemetry import StreamScheduler, Timesync, send_statustext
+from fcu.mission import items as mi
+from fcu.mission.items import MissionItem
+from fcu.mission.runner import MissionState
+from fcu.status import VehicleStatus
+from fcu.supervisor import Phase
+
+if TYPE_CHECKING:
+    from fcu.copter import Copter
+
+MAV = mavlink
+S = MAV  # MAV_SYS_STATUS_SENSOR bits
+SENSORS_PRESENT = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+                   | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | S.MAV_SYS_STATUS_SENSOR_GPS
+                   | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                   | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_BATTERY)
+SENSOR_STALE_US = 500_000  # a sensor silent for this long is reported unhealthy
+LANDED = {"ground": MAV.MAV_LANDED_STATE_ON_GROUND, "air": MAV.MAV_LANDED_STATE_IN_AIR,
+          "takeoff": MAV.MAV_LANDED_STATE_TAKEOFF, "landing": MAV.MAV_LANDED_STATE_LANDING}
 
 
 class GcsServices:
-    """Everything MAVLink on the vehicle, wired to the vehicle's parts."""
+    """Every MAVLink service of the vehicle."""
 
-    def __init__(self, vehicle) -> None:
+    def __init__(self, vehicle: Copter, mav_params, stream_rates) -> None:
         self.v = vehicle
         hal = vehicle.hal
+        self.mav_params = mav_params
         self.link = GcsLink(hal.link_channels(), hal.link_read, hal.link_write, hal.now_us,
-                            on_error=lambda text: vehicle.send_statustext(text))
+                            sysid=mav_params.sysid_thismav,
+                            on_error=lambda text: vehicle.send_statustext(text, MAV.MAV_SEVERITY_ERROR))
+        text = self._statustext
+        self.params = ParamProtocol(vehicle.params, hal.now_us, text,
+                                    lambda ch: float(stream_rates[ch].params) if ch < len(stream_rates) else 0.0)
+        self.streams = StreamScheduler(hal.now_us, stream_rates)
+        self.missions = MissionProtocol(vehicle.mission, hal.now_us, text, self._home_item, self._mission_changed,
+                                        self._set_current)
+        self.commands = CommandHandler(vehicle, self.link, hal.now_us, text, self.streams)
+        self.timesync = Timesync(hal.now_us)
+        for service in (self.params, self.streams, self.missions, self.commands, self.timesync):
+            service.register(self.link)
+        if vehicle.rc_receiver is not None:
+            vehicle.rc_receiver.register(self.link)
+        self.link.register("HEARTBEAT", self._on_heartbeat)
+        self.gcs_heartbeat_us: int | None = None  # last HEARTBEAT from SYSID_MYGCS (for a GCS failsafe)
+        self._status: VehicleStatus | None = None
+        self._status_us = -1
+        self._last_mission_seq = -1
+        self._last_mission_state = -1
+        vehicle.params.subscribe(self._on_param)
 
+    # ---------------------------------------------------------------- scheduler rows
     def receive(self) -> None:
+        """gcs_receive: parse and handle every byte that arrived on every link."""
         self.link.service()
 
     def send(self) -> None:
-        pass
+        """gcs_send: protocol follow-ups, STATUSTEXT and the streams that are due."""
+        v = self.v
+        self.params.update()
+        self.missions.update()
+        self.commands.update()
+        reached = v.auto.runner.take_reached()
+        if reached:
+            for seq in reached:
+                self.link.send_all(MAV.MAVLink_mission_item_reached_message(seq))
+            self.streams.request_once(MAV.MAVLINK_MSG_ID_MISSION_CURRENT)
+        runner = v.auto.runner
+        state = int(runner.mission_state)
+        if runner.current_seq != self._last_mission_seq or state != self._last_mission_state:
+            self._last_mission_seq, self._last_mission_state = runner.current_seq, state
+            self.streams.request_once(MAV.MAVLINK_MSG_ID_MISSION_CURRENT)
+        send_statustext(v.statustext, self.link)
+        due = getattr(self.streams, "due", None)
+        if due is None or due():
+            self.streams.update(self.status(), self.link.channels)
 
+    # ---------------------------------------------------------------- callbacks
+    def _statustext(self, severity: int, text: str) -> None:
+        self.v.send_statustext(text, severity)
+
+    def _on_heartbeat(self, ch, msg) -> None:
+        if msg.get_srcSystem() == self.mav_params.sysid_mygcs or msg.type == MAV.MAV_TYPE_GCS:
+            self.gcs_heartbeat_us = self.v.hal.now_us()
+
+    def _on_param(self, name: str, value: float) -> None:
+        if name == "SYSID_THISMAV":
+            self.link.set_sysid(round(value))
+        self.streams.param_changed(name, value)
+
+    def _home_item(self) -> MissionItem | None:
+        home = self.v.home_geo()
+        if home is None:
+            return None
+        return MissionItem(0, mi.FRAME_GLOBAL, mi.NAV_WAYPOINT, x=round(home.lat_deg * mi.DEG_E7),
+                           y=round(home.lon_deg * mi.DEG_E7), z=home.alt_amsl_m)
+
+    def _mission_changed(self) -> None:
+        self.v.auto.runner.mission_changed()
+
+    def _set_current(self, seq: int) -> bool:
+        return self.v.auto.runner.set_current(seq)
+
+    # ---------------------------------------------------------------- queries
     def mission_nav_items(self) -> int:
-        return 0
+        """Navigation items of the stored mission (after home)."""
+        return sum(1 for it in self.v.mission.items[1:] if it.is_nav)
 
-    def manual_attitude(self, sp, dt):
-        raise NotImplementedError
+    def manual_attitude(self, sp, dt: float):
+        return self.v.manual_attitude(sp, dt)
+
+    def status(self) -> VehicleStatus:
+        """The snapshot the streams send, built at most once per tick."""
+        v = self.v
+        now = v.hal.now_us()
+        if self._status is not None and self._status_us == now:
+            return self._status
+        est = v.est
+        phase = v.phase
+        flying = v.flying
+        mode = v.modes.current
+        if not flying:
+            landed = LANDED["ground"]
+        elif getattr(mode, "taking_off", False):
+            landed = LANDED["takeoff"]
+        elif v.modes.is_landing:
+            landed = LANDED["landing"]
+        else:
+            landed = LANDED["air"]
+        if phase == Phase.BLIND:
+            system = MAV.MAV_STATE_CRITICAL
+        elif v.armed:
+            system = MAV.MAV_STATE_ACTIVE
+        else:
+            system = MAV.MAV_STATE_STANDBY
+        ok, reason = v.prearm_check()
+        manip = v.payload.manip_out
+        runner = v.auto.runner
+        mission_state = int(runner.mission_state)
+        servos = tuple(sorted({**v.hal_servo_outputs(), **v.servo_out}.items()))
+        health = self._sensor_health(now)
+        self._status = VehicleStatus(
+            t_us=now, mode=mode.number, armed=v.armed, flying=flying, landed_state=landed, system_status=system,
+            valid=est.valid, pos_ned_m=est.pos_ned_m, vel_ned_m_s=est.vel_ned_m_s, att_q=est.att_q,
+            rate_frd_rad_s=est.rate_frd_rad_s, origin=v.origin(), home_ned_m=v.home_ned_m,
+            home_yaw_rad=v.home_yaw_rad, gnss=v.ahrs.gnss, battery=v.battery, ekf=v.estimator.health(),
+            throttle_frac=sum(v.motors.throttle) / 4.0, motor_pwm_us=v.motors.pwm, servo_pwm_us=servos,
+            prearm_ok=ok, prearm_reason=reason, mission_seq=runner.current_seq,
+            mission_total=runner.total if mission_state != int(MissionState.NO_MISSION) else 0,
+            mission_state=mission_state, gripper_state=int(v.payload.gripper.state),
+            manip_mode=-1 if manip is None else int(manip.status.mode),
+            manip_stowed=v.payload.manip_stowed, payload_kg=v.payload.mass_kg,
+            sensors_present=SENSORS_PRESENT, sensors_enabled=SENSORS_PRESENT, sensors_health=health,
+            boot_us=v.boot_us)
+        self._status_us = now
+        return self._status
+
+    def _sensor_health(self, now: int) -> int:
+        v = self.v
+        h = SENSORS_PRESENT
+        est = v.est
+        if not est.valid or now - est.t_us > SENSOR_STALE_US:
+            h &= ~(S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL)
+        g = v.ahrs.gnss
+        if g is None or g.fix_type < 3 or now - g.t_us > SENSOR_STALE_US + 500_000:
+            h &= ~S.MAV_SYS_STATUS_SENSOR_GPS
+        if v.battery is None:
+            h &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
+        return h
+
+
+__all__ = ["ArmMode", "GcsServices"]

@@ -73,6 +73,7 @@ class Payload:
         self.joints: JointSample | None = None
         self._manip_cmd: ArmCommand | None = None
         self.manip_replies: list[tuple[ArmCommand, ArmResult]] = []
+        self.last_manip_result: ArmResult | None = None  # the latest answer or completion of a manipulator command
         self.gripper = Gripper(grip_params, 0)
         self.mass_kg = 0.0
         self.feedforward_enabled = True  # the benchmark compares with and without the coupling feed-forward
@@ -107,13 +108,16 @@ class Payload:
     def manip_reach(self, target_arm_m: Vec3, psi_rad: float = math.pi / 2, elbow: int = 1) -> None:
         """Move the gripper to a point of the arm frame A (FRD-aligned at the mount, m); only while hovering."""
         self._manip_cmd = ArmCommand(ArmCommandKind.REACH_POINT, target_arm_m, psi_rad, elbow)
+        self.last_manip_result = None
 
     def manip_joints(self, q_rad: tuple[float, float, float, float]) -> None:
         """Move the manipulator to joint angles θ1..θ4 (rad)."""
         self._manip_cmd = ArmCommand(ArmCommandKind.REACH_JOINTS, q_target_rad=q_rad)
+        self.last_manip_result = None
 
     def manip_stow(self) -> None:
         self._manip_cmd = ArmCommand(ArmCommandKind.STOW)
+        self.last_manip_result = None
 
     def grip(self, now_us: int, grab: bool) -> GripResult:
         """DO_GRIPPER: grab (True) or release; the result is final only once the gripper confirms."""
@@ -154,9 +158,12 @@ class Payload:
         self.manip_out = out
         if out.reply is not None and cmd is not None:
             self.manip_replies.append((cmd, out.reply.result))
+            self.last_manip_result = out.reply.result
             if out.reply.reason:
                 self._statustext(f"Arm: {out.reply.reason}")
         self.manip_replies.extend(out.completed)
+        if out.completed:
+            self.last_manip_result = out.completed[-1][1]
         pwm = out.servo.pwm_us
         self._write_servos({SERVO_ARM_J1: pwm[0], SERVO_ARM_J1 + 1: pwm[1], SERVO_ARM_J1 + 2: pwm[2],
                             SERVO_ARM_J1 + 3: pwm[3]})

@@ -209,3 +209,14 @@ class Trajectory:
 
     def done(self, t_us: int) -> bool:
         return (t_us - self.t0_us) * 1e-6 >= self.duration_s
+
+
+def rest_to_rest_timing(length: float, v_max: float, a_max: float) -> tuple[float, float, float]:
+    """(cruise speed, ramp time s, cruise time s) of a rest-to-rest move of ``length`` (any unit: m or rad)
+    within the speed and acceleration limits; the profile every leg uses."""
+    return _timing(length, v_max, a_max)
+
+
+def rest_to_rest_profile(length: float, v: float, ta: float, tc: float, t: float) -> tuple[float, float, float, float]:
+    """(distance, speed, acceleration, jerk) at ``t`` s into a move timed by :func:`rest_to_rest_timing`."""
+    return _profile(length, v, ta, tc, t)

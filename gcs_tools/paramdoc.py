@@ -19,7 +19,7 @@ DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 
 
 def registry() -> ParamRegistry:
-    return Copter(NullHal(), load_params=False).params
+    return Copter(NullHal(n_links=4), load_params=False).params
 
 
 def render() -> str:

@@ -57,3 +57,11 @@ def ned_frd_to_pb_quat(q: Quat) -> tuple[float, float, float, float]:
     x = _S * (b + c)
     y = _S * (b - c)
     return (x, y, z, w)
+
+
+def heading_to_enu_yaw(heading_deg: float) -> float:
+    """Compass heading (deg from north, clockwise) -> PyBullet ENU yaw (rad from east, counter-clockwise).
+
+    yaw_enu = 90° − heading, wrapped to [−π, π); heading 90° (east) is yaw 0 exactly.
+    """
+    return math.radians((90.0 - heading_deg + 180.0) % 360.0 - 180.0)

@@ -7,18 +7,43 @@ the clock, and where its PWM outputs go. ``truth_state`` is the one SITL-only ex
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from fcu.geo import GeoPoint
 from fcu.hal import MemoryStorage
 from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
-from gcs_tools.files import atomic_write_bytes
 from sitl.physics import QuadPhysics
-
 
 LINK_CHANNELS = 4  # ground-station links: channel 0 is UDP out, 1-3 take TCP clients (sitl/server.py)
 LINK_TX_LIMIT = 1 << 20  # bytes queued per channel before writes are dropped (a full radio buffer)
+NEW_FILE_MODE = 0o644  # rw-r--r--, as an ordinary new file under the usual umask 022
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` beside ``path`` in a temporary file, flush it to disk, rename it over ``path``.
+
+    Readers see the old file or the new one, never a partial write. (The simulator's own copy
+    of ``gcs_tools.files.atomic_write_bytes``: ``sitl/`` does not import the tools above it.)
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        # mkstemp makes the file private (0600); give it the mode a plain write would have.
+        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else NEW_FILE_MODE)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 class FileStorage:
@@ -42,11 +67,14 @@ class SimHal:
     """HAL over a :class:`QuadPhysics` world and an optional sensor suite.
 
     ``sensors`` is a :class:`sitl.sensors.SensorSuite` (or None for a truth-only run:
-    every ``read_*`` then returns None).
+    every ``read_*`` then returns None). ``origin`` is the geodetic point of the world's
+    origin (PyBullet's (0, 0, 0), on the ground), about which the GNSS samples' NED
+    positions are given; the runner derives it from the home (``SimConfig.home``).
     """
 
-    def __init__(self, physics: QuadPhysics, sensors=None, storage=None) -> None:
+    def __init__(self, physics: QuadPhysics, sensors=None, storage=None, origin: GeoPoint | None = None) -> None:
         self.physics = physics
+        self.origin = origin
         self.sensors = sensors
         self.storage = storage if storage is not None else MemoryStorage()
         self.servo_pwm: dict[int, int] = {}
@@ -162,6 +190,20 @@ class SimHal:
         data = bytes(buf)
         buf.clear()
         return data
+
+    def link_reset(self, channel: int) -> None:
+        """Drop whatever is queued either way on ``channel`` (its peer went away; the transport calls this)."""
+        self.rx[channel].clear()
+        self.tx[channel].clear()
+
+    # position
+    def gnss_origin(self) -> GeoPoint | None:
+        """The geodetic point (deg, deg, m AMSL) of the local NED origin of the GNSS samples.
+
+        The simulated receiver has its datum from boot (no fix to wait for), so this is
+        constant: the world origin, whose altitude is the ground's.
+        """
+        return self.origin
 
     # simulation only
     def truth_state(self) -> VehicleState | None:

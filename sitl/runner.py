@@ -6,25 +6,44 @@ in. Time is integer microseconds; the FCU ticks every 2500 µs (400 Hz) and the
 physics every 1000 µs (1 kHz), so the FCU sees 2 or 3 physics steps per tick, always
 at the same instants. By default the loop runs as fast as the CPU allows;
 ``speedup`` paces it at N× real time (wall-clock pacing is a wrapper, never inside
-the FCU).
+the FCU). ``sitl/server.py`` wraps the same loop with the ground-station sockets.
+
+Where on earth: the world is flat, its origin (0, 0, 0) on the ground. ``SimConfig.home``
+is the geodetic point below the vehicle's start position and ``heading_deg`` the way it
+faces; the HAL's ``gnss_origin`` is the world origin's geodetic point, derived from them.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from fcu.copter import MAIN_RATE_HZ, Copter
+from fcu.geo import GeoPoint, ned_to_geo, valid_lat_lon
 from sitl.arm_sim import ArmSim, PackageConfig
 from sitl.frame_params import frame_defaults
+from sitl.frames import enu_to_ned, heading_to_enu_yaw
 from sitl.hal_sim import SimHal
 from sitl.physics import PhysicsConfig, QuadPhysics
+
+# The home of missions/delivery_path1.waypoints (its item 0): lat, lon (deg), ground altitude (m AMSL).
+DEFAULT_HOME = GeoPoint(47.3977240337, 8.5455674582, 488.0)
+# Facing east: PyBullet's yaw 0 (ENU), the start pose every flight had before homes existed.
+DEFAULT_HEADING_DEG = 90.0
 
 
 @dataclass(frozen=True, slots=True)
 class SimConfig:
-    """What to simulate: physics settings, sensor profile and seed, pacing."""
+    """What to simulate: physics settings, sensor profile and seed, pacing, and where on earth.
+
+    ``home`` is the geodetic point of the ground below the vehicle's start position (lat, lon
+    in deg; the ground's altitude in m AMSL, as ArduPilot SITL's ``--home``); ``heading_deg``
+    the vehicle's heading at start (deg from north, clockwise). The heading sets the physics
+    start yaw: leave ``physics.start_yaw_enu_rad`` at its default.
+    """
 
     physics: PhysicsConfig = PhysicsConfig()
     sensors: bool = True
@@ -33,6 +52,40 @@ class SimConfig:
     speedup: float | None = None
     battery_rate_hz: int = 10
     package: PackageConfig | None = None  # with the articulated arm: where the package starts (None: no package)
+    home: GeoPoint = DEFAULT_HOME
+    heading_deg: float = DEFAULT_HEADING_DEG
+
+
+def physics_for(cfg: SimConfig) -> PhysicsConfig:
+    """The physics settings with the start yaw that ``cfg.heading_deg`` gives.
+
+    Raises ValueError when ``cfg.physics.start_yaw_enu_rad`` was set to a yaw the heading
+    contradicts (the heading is the one place to say which way the vehicle faces).
+    """
+    if not math.isfinite(cfg.heading_deg):
+        raise ValueError(f"heading_deg must be finite, got {cfg.heading_deg}")
+    yaw = heading_to_enu_yaw(cfg.heading_deg)
+    given = cfg.physics.start_yaw_enu_rad
+    if given == yaw:
+        return cfg.physics
+    if given != PhysicsConfig().start_yaw_enu_rad:
+        raise ValueError(f"physics.start_yaw_enu_rad = {given} contradicts heading_deg = {cfg.heading_deg}; "
+                         "set the start heading with SimConfig.heading_deg only")
+    return dataclasses.replace(cfg.physics, start_yaw_enu_rad=yaw)
+
+
+def world_origin(home: GeoPoint, start_enu_m: tuple[float, float, float]) -> GeoPoint:
+    """Geodetic point of the world origin, given the home below a vehicle that starts at ``start_enu_m``.
+
+    The ground is flat at the home's altitude, so the origin's altitude is the home's. Raises
+    ValueError for a home off the globe (latitude beyond ±90°, longitude beyond ±180°, a
+    non-finite altitude).
+    """
+    if not (valid_lat_lon(home.lat_deg, home.lon_deg) and math.isfinite(home.alt_amsl_m)):
+        raise ValueError(f"home {tuple(home)} is not a latitude in [-90, 90], a longitude in [-180, 180] "
+                         "and a finite altitude")
+    n, e, _ = enu_to_ned(start_enu_m)
+    return ned_to_geo(home, (-n, -e, 0.0))
 
 
 class Simulation:
@@ -41,7 +94,7 @@ class Simulation:
     def __init__(self, cfg: SimConfig = SimConfig(), copter_factory: Callable[[SimHal], Copter] | None = None,
                  storage=None) -> None:
         self.cfg = cfg
-        self.physics = QuadPhysics(cfg.physics)
+        self.physics = QuadPhysics(physics_for(cfg))
         self.suite = None
         self.battery = None
         if cfg.sensors:
@@ -50,7 +103,8 @@ class Simulation:
             sc = SensorConfig.profile(cfg.gnss_profile)
             self.suite = SensorSuite(sc, cfg.seed)
             self.battery = BatteryModel(sc.battery)
-        self.hal = SimHal(self.physics, self.suite, storage)
+        self.hal = SimHal(self.physics, self.suite, storage,
+                          origin=world_origin(cfg.home, self.physics.cfg.start_enu_m))
         self.arm_sim = None
         if cfg.physics.arm:
             self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed, package=cfg.package)

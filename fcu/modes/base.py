@@ -75,7 +75,8 @@ class ModeContext:
     est: the estimate flown on; yaw_rad: its heading; rc: the pilot's sticks;
     home_ned_m: home in the local frame (None until set); flying: airborne;
     payload_busy: a gripper or manipulator action is in progress (AUTO and GUIDED hold
-    their next leg until it ends); manip_stowed: the arm is folded (or not fitted).
+    their next leg until it ends); manip_stowed: the arm is folded (or not fitted);
+    armed: the motors are armed.
     """
 
     now_us: int
@@ -86,6 +87,7 @@ class ModeContext:
     flying: bool
     payload_busy: bool = False
     manip_stowed: bool = True
+    armed: bool = False
 
 
 class Mode(Protocol):
