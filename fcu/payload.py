@@ -75,6 +75,7 @@ class Payload:
         self.manip_replies: list[tuple[ArmCommand, ArmResult]] = []
         self.last_manip_result: ArmResult | None = None  # the latest answer or completion of a manipulator command
         self.gripper = Gripper(grip_params, 0)
+        self._boot_checked = False  # the first jaw feedback has been looked at
         self.mass_kg = 0.0
         self.feedforward_enabled = True  # the benchmark compares with and without the coupling feed-forward
         self.nonfinite_inputs = 0
@@ -185,6 +186,13 @@ class Payload:
         fb = None
         if j is not None and self.grip_params.fb_type == 1:
             fb = GripFeedback(holding=j.jaw_holding, open=j.jaw_gap_m > GRIP_OPEN_GAP_M)
+        if fb is not None and fb.holding and not self._boot_checked and self.gripper.state == GripState.IDLE:
+            # A package already between the jaws at power-on (the jaw switch says so): take it as
+            # held, through the normal grab (GRABBING, then GRABBED once the switch confirms).
+            self._statustext("Gripper: package held at boot")
+            self.gripper.grab(now)
+        if fb is not None:
+            self._boot_checked = True
         st = self.gripper.update(now, fb)
         self._write_servos({SERVO_GRIPPER: st.pwm_us})
         held = self.manip_params.pkg_mass if st.holding else 0.0

@@ -109,6 +109,7 @@ class ServerStats:
     tcp_accepted: int = 0
     tcp_refused: int = 0  # clients closed because every TCP channel was taken
     tcp_tx_dropped: list[int] = field(default_factory=lambda: [0] * LINK_CHANNELS)  # bytes, per channel
+    rx_pauses: int = 0  # times a TCP client was not read from because RX_LIMIT bytes waited for the FCU
     udp_tx_dropped: int = 0  # bytes the UDP socket would not take
     udp_rx_ignored: int = 0  # datagrams from an address other than udp_out
     udp_rx_dropped: int = 0  # bytes of datagrams dropped because the FCU had RX_LIMIT waiting
@@ -323,6 +324,7 @@ class SitlServer:
         # The FCU is behind: stop reading (the kernel's buffers, then TCP flow control, hold the rest).
         self._sel.unregister(client.sock)
         client.paused = True
+        self.stats.rx_pauses += 1
 
     def _resume_paused(self) -> None:
         for client in self._clients.values():

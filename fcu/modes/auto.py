@@ -199,7 +199,8 @@ class AutoMode:
 
     def update(self, ctx: ModeContext) -> TrajectorySetpoint:
         self.ctx = ctx
-        if ctx.armed:  # disarmed, the mission waits where it stands (AUTO cannot be armed)
+        landing = self._stage is not None and self._stage.name in ("land", "rtl_land")
+        if ctx.armed or landing:  # disarmed, the mission waits (AUTO cannot be armed), but a landing completes
             self.runner.update()
         st = self._stage
         if st is not None and st.name == "rtl_land":
@@ -276,8 +277,7 @@ class AutoMode:
         return math.dist(p, target) <= max(self.p.wp_radius * 0.01, 0.05)
 
     def _complete(self) -> None:
-        self.complete = True
-        self.svc.mission_statustext("Mission complete")
+        self.complete = True  # the runner has said "Mission: complete" already
 
     # ---------------------------------------------------------------- start / verify
     def _start(self, item: MissionItem) -> bool:

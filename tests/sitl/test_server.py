@@ -266,7 +266,7 @@ def test_bytes_written_while_nobody_listens_are_not_delivered_later():
 
 
 def test_a_client_that_does_not_read_never_blocks_the_loop():
-    with echo_server(speedup=0.0) as server:
+    with echo_server(speedup=1.0) as server:
         lazy = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         lazy.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # before connecting: a small window
         try:
@@ -286,6 +286,23 @@ def test_a_client_that_does_not_read_never_blocks_the_loop():
         finally:
             lazy.close()
     assert server.stats.tcp_tx_dropped[1] > 0  # the buffer is capped, the excess dropped and counted
+
+
+def test_a_client_that_sends_faster_than_the_fcu_reads_is_paused_not_dropped():
+    n_bytes = 3 << 20  # the stand-in reads 64 KiB a tick: 48 ticks of work, three times RX_LIMIT
+    with echo_server(speedup=1.0) as server, tcp_client(server.bound_tcp_port) as c, serving_in_thread(server):
+        sender = threading.Thread(target=c.sendall, args=(b"a" * n_bytes,), daemon=True)
+        sender.start()
+        echoed = 0
+        deadline = time.monotonic() + 10.0
+        while echoed < n_bytes and time.monotonic() < deadline:
+            chunk = c.recv(1 << 16)
+            assert chunk, "the server closed the connection"
+            echoed += chunk.count(b"a")
+        sender.join(IO_TIMEOUT_S)
+        assert not sender.is_alive()
+    assert echoed == n_bytes  # every byte reached the FCU and came back, none lost
+    assert server.stats.rx_pauses >= 1 and server.stats.tcp_tx_dropped[1] == 0
 
 
 def recv_exactly(sock: socket.socket, n_bytes: int) -> bytes:
@@ -553,7 +570,6 @@ def test_a_port_in_use_is_a_usage_error_that_says_what_to_fix(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------- the real FCU
-@pytest.mark.xfail(strict=False, reason="FCU MAVLink wiring pending")
 def test_the_fcu_sends_heartbeat_over_tcp():
     from pymavlink import mavutil
 
