@@ -230,7 +230,8 @@ class Copter:
             Task("battery", self._task_battery, 10, 20),
             Task("logger", self._task_logger, 50, 40),
             Task("param_save", self._task_param_save, 1, 2000),
-            # the ground-station side: streams, STATUSTEXT, deferred acknowledgements, time-outs
+            # the ground-station side: time-outs, deferred acknowledgements, progress; then what is due out
+            Task("gcs_update", self.gcs.update, 50, 50),
             Task("gcs_send", self.gcs.send, 400, 100),
         ]
         self.scheduler = Scheduler(MAIN_RATE_HZ, self.TASKS, hal.cpu_time_ns, self._on_task_error)

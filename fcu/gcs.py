@@ -9,9 +9,10 @@ filled here by the services that own each protocol:
 - telemetry streams, REQUEST_DATA_STREAM, TIMESYNC (:mod:`fcu.mavlink.telemetry`);
 - RC input (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL) when the pilot modes are built.
 
-Two scheduler rows run it: ``gcs_receive`` first in the tick (every byte that arrived is
-parsed and handled, so a mission item is answered by the next request in the same tick)
-and ``gcs_send`` last (MISSION_ITEM_REACHED, deferred acknowledgements, upload time-outs,
+Three scheduler rows run it: ``gcs_receive`` first in the tick (every byte that arrived is
+parsed and handled, so a mission item is answered by the next request in the same tick),
+``gcs_update`` at 50 Hz (upload time-outs, deferred acknowledgements, MISSION_ITEM_REACHED
+and MISSION_CURRENT on progress) and ``gcs_send`` last (the parameter list in progress,
 STATUSTEXT, then the streams that are due). The :class:`~fcu.status.VehicleStatus`
 snapshot is built only on ticks where something is to be sent.
 """
@@ -59,7 +60,9 @@ class GcsServices:
         self.mav_params = mav_params
         self.link = GcsLink(hal.link_channels(), hal.link_read, hal.link_write, hal.now_us,
                             sysid=mav_params.sysid_thismav,
-                            on_error=lambda text: vehicle.send_statustext(text, MAV.MAV_SEVERITY_ERROR))
+                            on_error=lambda text: vehicle.send_statustext(text, MAV.MAV_SEVERITY_ERROR),
+                            connected=hal.link_connected)
+        self._live: list = []
         text = self._statustext
         self.params = ParamProtocol(vehicle.params, hal.now_us, text,
                                     lambda ch: float(stream_rates[ch].params) if ch < len(stream_rates) else 0.0)
@@ -86,25 +89,31 @@ class GcsServices:
         self.link.service()
 
     def send(self) -> None:
-        """gcs_send: protocol follow-ups, STATUSTEXT and the streams that are due."""
+        """gcs_send (400 Hz): the parameter list in progress, STATUSTEXT, and the streams that are due."""
         v = self.v
-        self.params.update()
+        params = self.params
+        if params.streaming:
+            params.update()
+        if v.statustext.pending:
+            send_statustext(v.statustext, self.link)
+        live = self.link.live_channels()
+        if live != self._live or (live and self.streams.due()):
+            self._live = live
+            if live:
+                self.streams.update(self.status(), live)
+
+    def update(self) -> None:
+        """gcs_update (50 Hz): upload time-outs, deferred acknowledgements, mission progress."""
         self.missions.update()
         self.commands.update()
-        reached = v.auto.runner.take_reached()
-        if reached:
-            for seq in reached:
-                self.link.send_all(MAV.MAVLink_mission_item_reached_message(seq))
-            self.streams.request_once(MAV.MAVLINK_MSG_ID_MISSION_CURRENT)
-        runner = v.auto.runner
+        runner = self.v.auto.runner
+        reached = runner.take_reached()
+        for seq in reached:
+            self.link.send_all(MAV.MAVLink_mission_item_reached_message(seq))
         state = int(runner.mission_state)
-        if runner.current_seq != self._last_mission_seq or state != self._last_mission_state:
+        if reached or runner.current_seq != self._last_mission_seq or state != self._last_mission_state:
             self._last_mission_seq, self._last_mission_state = runner.current_seq, state
             self.streams.request_once(MAV.MAVLINK_MSG_ID_MISSION_CURRENT)
-        send_statustext(v.statustext, self.link)
-        due = getattr(self.streams, "due", None)
-        if due is None or due():
-            self.streams.update(self.status(), self.link.channels)
 
     # ---------------------------------------------------------------- callbacks
     def _statustext(self, severity: int, text: str) -> None:

@@ -78,6 +78,11 @@ class Hal(Protocol):
         """How many ground-station byte links this board has (0 = none)."""
         ...
 
+    def link_connected(self, channel: int) -> bool:
+        """Someone may be listening on ``channel``: always True for a UART or a radio; False for a
+        network slot without a peer. The FCU sends telemetry only on connected channels."""
+        ...
+
     def link_read(self, channel: int, max_bytes: int) -> bytes:
         """Bytes received on ``channel`` since the last call (at most ``max_bytes``; b"" if none)."""
         ...
@@ -158,6 +163,9 @@ class NullHal(MemoryStorage):
 
     def link_channels(self) -> int:
         return len(self.rx)
+
+    def link_connected(self, channel: int) -> bool:
+        return True
 
     def link_read(self, channel: int, max_bytes: int) -> bytes:
         buf = self.rx[channel]

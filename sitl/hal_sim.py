@@ -91,6 +91,9 @@ class SimHal:
         self.joints = None
         self.servo_sinks: list = []
         self.tx_dropped = [0] * LINK_CHANNELS
+        # Nobody is on a channel until the transport (sitl/server.py) or a test says so: the
+        # FCU streams telemetry only where someone listens (tests feeding bytes set it).
+        self.connected = [False] * LINK_CHANNELS
 
     # clock
     def now_us(self) -> int:
@@ -190,6 +193,13 @@ class SimHal:
         data = bytes(buf)
         buf.clear()
         return data
+
+    def link_connected(self, channel: int) -> bool:
+        return self.connected[channel]
+
+    def set_link_connected(self, channel: int, connected: bool) -> None:
+        """The transport says whether a peer is on ``channel`` (a TCP client; a UDP destination)."""
+        self.connected[channel] = connected
 
     def link_reset(self, channel: int) -> None:
         """Drop whatever is queued either way on ``channel`` (its peer went away; the transport calls this)."""

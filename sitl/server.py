@@ -209,6 +209,7 @@ class SitlServer:
                 self._listener = self._listen(tcp)
             if udp_out is not None:
                 self._udp, self._udp_dest = self._open_udp(udp_out)
+                self.hal.set_link_connected(UDP_CHANNEL, True)  # as ArduPilot's --out: sent whether heard or not
         except BaseException:
             self.close()
             raise
@@ -290,6 +291,7 @@ class SitlServer:
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # no Nagle delay on small replies
             self.hal.link_reset(channel)
+            self.hal.set_link_connected(channel, True)
             client = _TcpClient(conn, channel, addr[:2])
             self._clients[channel] = client
             self._sel.register(conn, selectors.EVENT_READ, functools.partial(self._on_tcp_readable, client))
@@ -304,6 +306,7 @@ class SitlServer:
             self._sel.unregister(client.sock)
         client.sock.close()
         self.hal.link_reset(client.channel)
+        self.hal.set_link_connected(client.channel, False)
         log.info("TCP client %s:%d left channel %d (%s)", client.addr[0], client.addr[1], client.channel, why)
 
     def _on_tcp_readable(self, client: _TcpClient) -> None:
@@ -488,6 +491,8 @@ class SitlServer:
         self._closed = True
         for client in list(self._clients.values()):
             self._drop_client(client, "server closing")
+        if self._udp is not None:
+            self.hal.set_link_connected(UDP_CHANNEL, False)
         for sock in (self._listener, self._udp):
             if sock is not None:
                 self._sel.unregister(sock)

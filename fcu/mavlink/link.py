@@ -102,12 +102,14 @@ class GcsLink:
 
     def __init__(self, n_channels: int, read: Callable[[int, int], bytes], write: Callable[[int, bytes], None],
                  now_us: Callable[[], int], sysid: int = 1, compid: int = MAV.MAV_COMP_ID_AUTOPILOT1,
-                 on_error: Callable[[str], None] | None = None) -> None:
+                 on_error: Callable[[str], None] | None = None,
+                 connected: Callable[[int], bool] | None = None) -> None:
         self.sysid = sysid
         self.compid = compid
         self._read = read
         self._now_us = now_us
         self._on_error = on_error
+        self._connected = connected
         self.channels = [Channel(k, write, sysid, compid) for k in range(n_channels)]
         self.handlers: dict[str, Handler] = {}
         self.sniffers: list[Handler] = []  # see every message for us (e.g. to note the GCS's heartbeat)
@@ -126,11 +128,19 @@ class GcsLink:
         for ch in self.channels:
             ch.set_sysid(sysid)
 
-    def send_all(self, msg: mavlink.MAVLink_message) -> None:
-        """Send one message on every channel that has a ground station (or on all when none has)."""
+    def live_channels(self) -> list[Channel]:
+        """Channels someone may listen on: connected (the HAL says so: a UART, a TCP client, a UDP
+        destination) or heard from within :data:`GCS_TIMEOUT_US`. Without a ``connected``
+        callback every channel counts as connected."""
+        conn = self._connected
+        if conn is None:
+            return list(self.channels)
         now = self._now_us()
-        chans = [ch for ch in self.channels if ch.active(now)] or self.channels
-        for ch in chans:
+        return [ch for ch in self.channels if conn(ch.index) or ch.active(now)]
+
+    def send_all(self, msg: mavlink.MAVLink_message) -> None:
+        """Send one message on every live channel (see :meth:`live_channels`)."""
+        for ch in self.live_channels():
             ch.send(msg)
 
     def active_channels(self) -> list[Channel]:

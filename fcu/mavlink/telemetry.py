@@ -495,6 +495,7 @@ class StreamScheduler:
             ID["EXTENDED_SYS_STATE"]: encode_extended_sys_state,
         }
         self._channels: dict[int, _ChannelSchedule] = {}
+        self._earliest_us = 0  # the earliest next_due of any channel (due() is one compare)
         self._last_home: tuple[float, ...] | None = None
         self.encode_errors = 0
         self.last_error = ""
@@ -606,6 +607,7 @@ class StreamScheduler:
         for sched in targets:
             sched.pushed.add(msg_id)
             sched.next_due = min(sched.next_due, now)
+        self._earliest_us = min(self._earliest_us, now)
         return True
 
     # -- sending ----------------------------------------------------------------------
@@ -617,8 +619,7 @@ class StreamScheduler:
         """
         if not self._channels:
             return True
-        now = self._now_us()
-        return any(now >= sched.next_due for sched in self._channels.values())
+        return self._now_us() >= self._earliest_us
 
     def encode(self, msg: str | int | float, status: VehicleStatus, ch: Channel) -> Message | None:
         """The message named (``"HOME_POSITION"``) or numbered (242) for ``ch`` now, or None if not available."""
@@ -643,13 +644,17 @@ class StreamScheduler:
         if home != self._last_home:
             self._home_changed(home)
         sent = 0
+        earliest: int | None = None
         for ch in channels:
             sched = self._channels.get(ch.index)
             if sched is None:
                 sched = self._schedule(ch.index)
-            if now < sched.next_due:
-                continue
-            sent += self._send_due(sched, status, ch, now)
+            if now >= sched.next_due:
+                sent += self._send_due(sched, status, ch, now)
+            if earliest is None or sched.next_due < earliest:
+                earliest = sched.next_due
+        # Only the channels sent on count: one nobody listens on is not due (its caller says when it is).
+        self._earliest_us = now + MAX_INTERVAL_US if earliest is None else earliest
         return sent
 
     def _send_due(self, sched: _ChannelSchedule, status: VehicleStatus, ch: Channel, now: int) -> int:
@@ -714,8 +719,10 @@ class StreamScheduler:
                 sched.intervals.pop(msg_id, None)
                 sched.due.pop(msg_id, None)
         sched.next_due = min(sched.due.values(), default=now + MAX_INTERVAL_US)
+        self._earliest_us = min(self._earliest_us, sched.next_due)
         if sched.pushed:
             sched.next_due = min(sched.next_due, now)
+        self._earliest_us = min(self._earliest_us, sched.next_due)
 
     def _home_changed(self, home: tuple[float, ...] | None) -> None:
         if home is not None and not is_finite3(home):
@@ -727,6 +734,7 @@ class StreamScheduler:
             for sched in self._channels.values():
                 sched.pushed.update((ID["HOME_POSITION"], ID["GPS_GLOBAL_ORIGIN"]))
                 sched.next_due = min(sched.next_due, self._now_us())
+                self._earliest_us = min(self._earliest_us, sched.next_due)
 
     def _encode_autopilot_version(self, status: VehicleStatus, ch: Channel) -> Message:
         return encode_autopilot_version(status, ch, self._capabilities, self._version)
