@@ -62,7 +62,8 @@ class GcsServices:
                             sysid=mav_params.sysid_thismav,
                             on_error=lambda text: vehicle.send_statustext(text, MAV.MAV_SEVERITY_ERROR),
                             connected=hal.link_connected)
-        self._live: list = []
+        self._live: list = []  # channels someone may listen on, refreshed at 50 Hz
+        self._force_streams = False
         text = self._statustext
         self.params = ParamProtocol(vehicle.params, hal.now_us, text,
                                     lambda ch: float(stream_rates[ch].params) if ch < len(stream_rates) else 0.0)
@@ -90,29 +91,34 @@ class GcsServices:
 
     def send(self) -> None:
         """gcs_send (400 Hz): the parameter list in progress, STATUSTEXT, and the streams that are due."""
-        v = self.v
-        params = self.params
-        if params.streaming:
-            params.update()
-        if v.statustext.pending:
-            send_statustext(v.statustext, self.link)
-        live = self.link.live_channels()
-        if live != self._live or (live and self.streams.due()):
-            self._live = live
+        if self.params.streaming:
+            self.params.update()
+        if self.v.statustext.pending:
+            send_statustext(self.v.statustext, self.link)
+        if self.streams.due() or self._force_streams:
+            self._force_streams = False
+            live = self._live
             if live:
                 self.streams.update(self.status(), live)
 
     def update(self) -> None:
-        """gcs_update (50 Hz): upload time-outs, deferred acknowledgements, mission progress."""
-        self.missions.update()
-        self.commands.update()
+        """gcs_update (50 Hz): who listens, upload time-outs, deferred acknowledgements, mission progress."""
+        live = self.link.live_channels()
+        if live != self._live:
+            self._live = live
+            self._force_streams = True  # a new listener gets its streams at once
+        if self.missions.uploading:
+            self.missions.update()
+        if self.commands.deferred:
+            self.commands.update()
         runner = self.v.auto.runner
         reached = runner.take_reached()
         for seq in reached:
             self.link.send_all(MAV.MAVLink_mission_item_reached_message(seq))
-        state = int(runner.mission_state)
-        if reached or runner.current_seq != self._last_mission_seq or state != self._last_mission_state:
-            self._last_mission_seq, self._last_mission_state = runner.current_seq, state
+        state = runner.mission_state
+        seq = runner.current_seq
+        if reached or seq != self._last_mission_seq or state != self._last_mission_state:
+            self._last_mission_seq, self._last_mission_state = seq, state
             self.streams.request_once(MAV.MAVLINK_MSG_ID_MISSION_CURRENT)
 
     # ---------------------------------------------------------------- callbacks
