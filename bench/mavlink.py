@@ -33,9 +33,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil speaks MAVLink 2 only when asked
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from bench.common import machine_note, print_json, update_doc_section  # noqa: E402
+from bench.common import machine_note, print_json, update_doc_section
 
 MAV = mavutil.mavlink
 HOME = (47.3977240337, 8.5455674582)
