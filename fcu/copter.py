@@ -347,7 +347,7 @@ class Copter:
         now = self.hal.now_us() if now is None else now
         p = self.payload
         return ModeContext(now, self.est, self._yaw(), self.rc, self.home_ned_m, self.flying, p.busy,
-                           p.manip_stowed, self.armed)
+                           p.manip_clear, self.armed)
 
     def mode_conditions(self) -> ModeConditions:
         return ModeConditions(position_ok=self.est.valid, armed=self.armed, flying=self.flying,

@@ -87,6 +87,16 @@ class Payload:
         return not self.manip_params.enable or (self.manip_out is not None and self.manip_out.status.stowed)
 
     @property
+    def manip_clear(self) -> bool:
+        """Nothing of the manipulator holds the vehicle back: stowed, not fitted, or beyond help (FAULT,
+        or no feedback): a faulted arm hangs limp, and a vehicle that waited for it to fold would
+        never come home."""
+        if self.manip_stowed:
+            return True
+        out = self.manip_out
+        return out is None or out.status.mode == ArmMode.FAULT
+
+    @property
     def manip_moving(self) -> bool:
         return (self._manip_cmd is not None or
                 (self.manip_out is not None and self.manip_out.status.mode == ArmMode.MOVING))

@@ -209,6 +209,7 @@ class ArmSim:
         links = self._links_by_name()
         self._gripper_link = links["arm_gripper"]
         self._jaw_left, self._jaw_right = act.jaw_joints  # PyBullet: link index == index of its parent joint
+        physics.always_colliding_links.update((self._jaw_left, self._jaw_right))
         jaw_dims = pb.getCollisionShapeData(body, self._jaw_left, physicsClientId=c)[0][3]
         self._jaw_half_thickness_m = 0.5 * jaw_dims[1]  # plates are thin along the jaw travel (gripper y)
 

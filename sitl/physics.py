@@ -104,6 +104,10 @@ class QuadPhysics:
         self.pre_step_hooks: list = []
         self.post_step_hooks: list = []
         self._links = list(range(-1, pb.getNumJoints(self.body, physicsClientId=c)))
+        # Links never culled: the gripper's jaws, whose contact with a held package is what
+        # holds it (with it off the jaws, driven to close, would sink into the package and be
+        # flung out when contacts come back below the culling height).
+        self.always_colliding_links: set[int] = set()
         self._colliding = True
         self._cull_z = cfg.cull_collisions_above_m
 
@@ -197,6 +201,8 @@ class QuadPhysics:
         c = self.client
         group, mask = (1, -1) if on else (0, 0)
         for link in self._links:
+            if link in self.always_colliding_links:
+                continue
             pb.setCollisionFilterGroupMask(self.body, link, group, mask, physicsClientId=c)
         self._colliding = on
 

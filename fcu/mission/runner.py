@@ -216,6 +216,11 @@ class MissionRunner:
         """The do or condition command running, if any."""
         return self._do
 
+    @property
+    def do_pending(self) -> tuple[MissionItem, ...]:
+        """The do / condition command running and those waiting after it on this leg, in order."""
+        return tuple(([] if self._do is None else [self._do]) + list(self._do_queue))
+
     def jumps_taken(self, seq: int) -> int:
         """How many times the DO_JUMP at ``seq`` has jumped in this run."""
         return self._jumps_taken.get(seq, 0)

@@ -37,6 +37,7 @@ from fcu.modes.rtl import RtlMode, RtlParams
 from fcu.params import param
 from fcu.trajectory import Limits, Waypoint, WpnavParams, rest_to_rest_profile, rest_to_rest_timing
 
+PAYLOAD_COMMANDS = frozenset({mi.DO_GRIPPER, mi.MANIP_REACH, mi.MANIP_STOW})
 YAW_DONE_RAD = math.radians(2.0)  # CONDITION_YAW is reached within this of the target heading
 LOITER_TURNS_MIN_RADIUS_M = 1.0  # NAV_LOITER_TURNS with a smaller radius circles at this radius
 
@@ -207,7 +208,7 @@ class AutoMode:
             self._ref = self.rtl.update(ctx)
         elif st is not None and st.name in ("land", "place_descend"):
             speed = self.p.pldp_speed_dn * 0.01 if st.name == "place_descend" else None
-            if ctx.payload_busy or not ctx.manip_stowed:
+            if ctx.payload_busy or not ctx.manip_stowed or self._engine_ctx(ctx).payload_busy:
                 self.descent.start(ctx.now_us, self.descent.xy, self.descent.yaw)  # hold until the payload is done
                 self._ref = self._ref._replace(t_us=ctx.now_us, vel_ned_m_s=(0.0, 0.0, 0.0),
                                                accel_ned_m_s2=(0.0, 0.0, 0.0))
@@ -216,8 +217,16 @@ class AutoMode:
         elif st is not None and st.name == "circle":
             self._ref = self._circle(ctx, st)
         else:
-            self._ref = self.engine.update(ctx)
+            self._ref = self.engine.update(self._engine_ctx(ctx))
         return self._ref
+
+    def _engine_ctx(self, ctx: ModeContext) -> ModeContext:
+        """The context the engine sees: a payload command still to run on this leg counts as under way,
+        so that no leg starts between two of them (release, reach, grab, stow in hover)."""
+        if ctx.payload_busy or not any(it.command in PAYLOAD_COMMANDS for it in self.runner.do_pending):
+            return ctx
+        return ModeContext(ctx.now_us, ctx.est, ctx.yaw_rad, ctx.rc, ctx.home_ned_m, ctx.flying, True,
+                           ctx.manip_stowed, ctx.armed)
 
     # ---------------------------------------------------------------- helpers
     def _limits_speed(self) -> float | None:
