@@ -173,7 +173,7 @@ class Copter:
         self.motors = Motors(self.mot, hal.write_motors)
         self._servo_pwm: dict[int, int] = {}
         self.payload = Payload(self.arm_params, self.grip_params, self._write_servos,
-                               lambda text: self.send_statustext(text, SEV_WARNING))
+                               lambda text, sev=SEV_WARNING: self.send_statustext(text, sev))
         self.guided = GuidedMode(self.wpnav)
         self.land_mode = LandMode(self.land_params)
         self.rtl = RtlMode(self.rtl_params, self.wpnav, self.land_params)

@@ -35,6 +35,7 @@ from fcu.control.position import GRAVITY_M_S2
 from fcu.geometry import quat_rotate, quat_rotate_inv
 from fcu.hal import SERVO_ARM_J1, SERVO_GRIPPER
 from fcu.messages import JointSample, Vec3, VehicleState
+from fcu.status import SEV_INFO
 
 MANIP_FEEDBACK_TIMEOUT_US = 1_000_000  # servo feedback older than this: the arm is unknown
 GRIP_OPEN_GAP_M = 0.10  # jaw opening above which the jaws count as open (jaw-switch feedback)
@@ -63,7 +64,7 @@ class Payload:
     """Manipulator + gripper. ``write_servos`` is the HAL's servo output (channel → µs)."""
 
     def __init__(self, manip_params: ArmParams, grip_params: GripperParams,
-                 write_servos: Callable[[Mapping[int, int]], None], statustext: Callable[[str], None]) -> None:
+                 write_servos: Callable[[Mapping[int, int]], None], statustext: Callable[..., None]) -> None:
         self.manip_params = manip_params
         self.grip_params = grip_params
         self._write_servos = write_servos
@@ -199,11 +200,20 @@ class Payload:
         if fb is not None and fb.holding and not self._boot_checked and self.gripper.state == GripState.IDLE:
             # A package already between the jaws at power-on (the jaw switch says so): take it as
             # held, through the normal grab (GRABBING, then GRABBED once the switch confirms).
-            self._statustext("Gripper: package held at boot")
+            self._statustext("Gripper: package held at boot", SEV_INFO)
             self.gripper.grab(now)
         if fb is not None:
             self._boot_checked = True
+        before = self.gripper.state
         st = self.gripper.update(now, fb)
+        if st.state != before:
+            # As ArduPilot's AP_Gripper tells every ground station, whoever commanded it.
+            if st.state == GripState.GRABBED:
+                self._statustext("Gripper Grabbed", SEV_INFO)
+            elif st.state == GripState.RELEASED:
+                self._statustext("Gripper Released", SEV_INFO)
+            elif before in MOVING_STATES and st.state == GripState.IDLE:
+                self._statustext("Gripper: no confirmation, gave up")
         self._write_servos({SERVO_GRIPPER: st.pwm_us})
         held = self.manip_params.pkg_mass if st.holding else 0.0
         if held != self.mass_kg:

@@ -321,18 +321,15 @@ class CommandHandler:
         if res == GripResult.DENIED:
             raise CommandRefusedError(DENIED, "Gripper: disabled (GRIP_ENABLE 0)")
         goal = GripState.GRABBED if grab else GripState.RELEASED
-        if res == GripResult.ACCEPTED:
-            self.statustext(MAV.MAV_SEVERITY_INFO, "Gripper Grabbed" if grab else "Gripper Released")
+        if res == GripResult.ACCEPTED:  # already there
             return ACCEPTED
 
-        def check() -> int | None:
+        def check() -> int | None:  # the gripper itself says "Gripper Grabbed" / "Released" / gave up
             state = self.v.gripper.state
             if state == goal:
-                self.statustext(MAV.MAV_SEVERITY_INFO, "Gripper Grabbed" if grab else "Gripper Released")
                 return ACCEPTED
             if state in (GripState.GRABBING, GripState.RELEASING):
                 return None
-            self.statustext(MAV.MAV_SEVERITY_WARNING, "Gripper: no confirmation")
             return FAILED
 
         self._defer(ch, cmd, check)

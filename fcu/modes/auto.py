@@ -137,6 +137,9 @@ class AutoMode:
         self._speed_dn: float | None = None
         self._roi: Vec3 | None = None
         self._yaw_override: float | None = None
+        self._yaw_target: tuple[float, float] | None = None  # CONDITION_YAW: heading (rad), rate (rad/s)
+        self._yaw_reached = False
+        self._last_us: int | None = None
         self.complete = False
         self.active = False
 
@@ -218,6 +221,11 @@ class AutoMode:
             self._ref = self._circle(ctx, st)
         else:
             self._ref = self.engine.update(self._engine_ctx(ctx))
+            if self._yaw_target is not None:
+                dt = 0.0 if self._last_us is None else max(0.0, (ctx.now_us - self._last_us) * 1e-6)
+                self._yaw_reached = self.engine.slew_yaw(ctx.now_us, *self._yaw_target, dt)
+                self._ref = self.engine.reference
+        self._last_us = ctx.now_us
         return self._ref
 
     def _engine_ctx(self, ctx: ModeContext) -> ModeContext:
@@ -601,26 +609,27 @@ class AutoMode:
         return st is None or (now - st.t_us) * 1e-6 >= st.aux
 
     def _start_yaw(self, item: MissionItem, ctx: ModeContext, now: int) -> bool:
+        """CONDITION_YAW: param1 angle (deg), param2 rate (deg/s; 0: WPNAV_YAW_RATE), param3 direction
+        (-1 counter-clockwise, 1 clockwise; for relative turns), param4 1 relative, 0 absolute. The held
+        heading turns while the vehicle holds; legs after it start from the new heading."""
         angle = math.radians(item.param1)
-        direction = item.param3
         if round(item.param4) == 1:  # relative
-            target = wrap_pi(self.engine.reference.yaw_rad + (angle if direction >= 0 else -angle))
+            target = wrap_pi(self.engine.reference.yaw_rad + (-angle if item.param3 < 0 else angle))
         else:
             target = wrap_pi(angle)
+        rate = item.param2 if item.param2 > 0 else self.wpnav.yaw_rate
+        self._yaw_target = (target, math.radians(rate))
         self._yaw_override = target
-        if self.engine.done(now):
-            ref = self.engine.reference
-            self.engine.fly_waypoints([Waypoint(ref.pos_ned_m, target)])
         return True
 
     def _verify_yaw(self, item: MissionItem, ctx: ModeContext, now: int) -> bool:
-        target = self._yaw_override
-        if target is None:
+        if self._yaw_target is None:
             return True
-        if self.engine.done(now) and abs(wrap_pi(self.engine.reference.yaw_rad - target)) > YAW_DONE_RAD:
-            ref = self.engine.reference
-            self.engine.fly_waypoints([Waypoint(ref.pos_ned_m, target)])
-        return abs(wrap_pi(ctx.yaw_rad - target)) < YAW_DONE_RAD
+        target = self._yaw_target[0]
+        if self._yaw_reached and abs(wrap_pi(ctx.yaw_rad - target)) < YAW_DONE_RAD:
+            self._yaw_target = None
+            return True
+        return False
 
     def _start_reach(self, item: MissionItem, ctx: ModeContext, now: int) -> bool:
         psi = math.pi / 2 if not math.isfinite(item.param4) else math.radians(item.param4)

@@ -201,6 +201,26 @@ class GuidedMode:
             self._vel_target = None  # stopped after a time-out: hold here
         return TrajectorySetpoint(now, pos, v, acc, ZERO3, yaw, rate)
 
+    def slew_yaw(self, now_us: int, target_rad: float, rate_rad_s: float, dt: float) -> bool:
+        """Turn the held heading toward ``target_rad`` at ``rate_rad_s`` while holding (CONDITION_YAW);
+        a leg being flown is left alone. True once the held heading is the target."""
+        traj = self.trajectory
+        if self._vel_target is not None or (traj is not None and not traj.done(now_us)):
+            return False
+        if traj is not None:  # a finished leg: hold its end from now on
+            self._ref = traj.sample(now_us)
+            self.trajectory = None
+        yaw = self._ref.yaw_rad
+        err = wrap_pi(target_rad - yaw)
+        step = abs(rate_rad_s) * dt
+        if abs(err) <= step:
+            self._ref = self._ref._replace(t_us=now_us, yaw_rad=wrap_pi(target_rad), yaw_rate_rad_s=0.0)
+            return True
+        sign = 1.0 if err > 0 else -1.0
+        self._ref = self._ref._replace(t_us=now_us, yaw_rad=wrap_pi(yaw + sign * step),
+                                       yaw_rate_rad_s=sign * abs(rate_rad_s))
+        return False
+
     # ---------------------------------------------------------------- queries
     def done(self, now_us: int) -> bool:
         """True when the current trajectory has been flown (or there is none and none is waiting)."""
