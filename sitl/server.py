@@ -573,6 +573,8 @@ class SitlOptions:
     storage: Path = DEFAULT_STORAGE
     seed: int = 1
     gnss: str = "rtk"  # GNSS receiver profile: "rtk" or "standard"
+    package: str = "held"  # "held" in the gripper, "none", or "N,E": on the ground, metres north and east of home
+    record: Path | None = None  # folder for the flight's truth, written at the end (sitl/record.py)
 
 
 def sitl_defaults(hal: SimHal, gnss_profile: str) -> dict[str, float]:
@@ -589,6 +591,35 @@ def sitl_defaults(hal: SimHal, gnss_profile: str) -> dict[str, float]:
     return params
 
 
+def parse_package(text: str) -> str:
+    """``held``, ``none`` or ``N,E`` (metres north and east of home, on the ground); ValueError otherwise."""
+    t = text.strip().lower()
+    if t in ("held", "none"):
+        return t
+    package_config(t)
+    return t
+
+
+def package_config(spec: str):
+    """The package of ``--package``: held in the gripper, none, or resting on the ground at N,E (m from home)."""
+    from sitl.arm_sim import HELD_PACKAGE, PackageConfig
+
+    if spec == "held":
+        return HELD_PACKAGE
+    if spec == "none":
+        return None
+    parts = spec.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"--package {spec!r}: give held, none, or NORTH,EAST in metres")
+    try:
+        north, east = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"--package {spec!r}: NORTH,EAST must be numbers (metres)") from None
+    if not (math.isfinite(north) and math.isfinite(east) and abs(north) < 10_000 and abs(east) < 10_000):
+        raise ValueError(f"--package {spec!r}: NORTH,EAST must be finite and within 10 km")
+    return PackageConfig.on_ground(east, north)
+
+
 def build_simulation(opts: SitlOptions) -> Simulation:
     """The simulation ``quadarm sitl`` serves, with its parameters and mission kept in ``opts.storage``.
 
@@ -603,7 +634,7 @@ def build_simulation(opts: SitlOptions) -> Simulation:
     storage = FileStorage(opts.storage)
     arm = opts.vehicle == "arm"
     cfg = SimConfig(physics=PhysicsConfig(payload=True, arm=arm, gui=opts.gui), gnss_profile=opts.gnss,
-                    seed=opts.seed, package=HELD_PACKAGE if arm else None, home=opts.home,
+                    seed=opts.seed, package=package_config(opts.package) if arm else None, home=opts.home,
                     heading_deg=opts.heading_deg)
     return Simulation(cfg, copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, opts.gnss)),
                       storage=storage)
@@ -654,6 +685,11 @@ def run_sitl(opts: SitlOptions, out: TextIO | None = None, err: TextIO | None = 
             else:
                 print(f"quadarm sitl: cannot use {where} ({e.reason}); pick another with {flag}", file=err)
             return 2
+        recorder = None
+        if opts.record is not None:
+            from sitl.record import FlightRecorder
+
+            recorder = FlightRecorder(sim, opts.vehicle)
         with server:
             previous = {}
             if threading.current_thread() is threading.main_thread():
@@ -673,6 +709,12 @@ def run_sitl(opts: SitlOptions, out: TextIO | None = None, err: TextIO | None = 
         except OSError as e:
             print(f"quadarm sitl: could not save the parameters in {opts.storage}: {e}", file=err)
             return 1
+        if recorder is not None and opts.record is not None:
+            try:
+                recorder.write(opts.record)
+            except OSError as e:
+                print(f"quadarm sitl: could not write the record in {opts.record}: {e}", file=err)
+                return 1
         return 0
     finally:
         sim.close()
