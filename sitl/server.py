@@ -626,7 +626,6 @@ def build_simulation(opts: SitlOptions) -> Simulation:
     Raises OSError when the storage folder cannot be made.
     """
     from fcu.copter import Copter
-    from sitl.arm_sim import HELD_PACKAGE
     from sitl.physics import PhysicsConfig
 
     if opts.vehicle not in VEHICLES:
