@@ -754,6 +754,7 @@ class Copter:
         if self.armed:
             raise CommandError("reboot refused: armed")
         self.send_statustext("Rebooting", SEV_INFO)
+        self.boot_us = self.hal.now_us()  # time since boot starts again
         self.params.save(self.hal)
         self.param_problems += self.params.load(self.hal)
         self.mission.load()

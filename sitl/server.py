@@ -79,7 +79,8 @@ UDP_READS_PER_POLL = 256  # datagrams read per readiness event at most (a flood 
 MAX_WAIT_S = 0.05  # longest single select() wait, s: bounds how long stop() takes at a tiny speed-up
 MAX_LAG_S = 0.1  # s behind the wall clock before the pacing re-anchors rather than catching up
 
-VEHICLES = {"arm": "articulated arm holding the package", "rigid": "arm and package as one rigid block"}
+VEHICLES = {"arm": "articulated arm with the package", "rigid": "arm and package as one rigid block",
+            "bare": "the airframe alone, no arm, no package"}
 GNSS_PROFILES = ("rtk", "standard")
 
 
@@ -632,8 +633,9 @@ def build_simulation(opts: SitlOptions) -> Simulation:
         raise ValueError(f"vehicle {opts.vehicle!r} is not one of {', '.join(VEHICLES)}")
     storage = FileStorage(opts.storage)
     arm = opts.vehicle == "arm"
-    cfg = SimConfig(physics=PhysicsConfig(payload=True, arm=arm, gui=opts.gui), gnss_profile=opts.gnss,
-                    seed=opts.seed, package=package_config(opts.package) if arm else None, home=opts.home,
+    physics = PhysicsConfig(payload=opts.vehicle != "bare", arm=arm, gui=opts.gui)
+    package = package_config(opts.package) if arm else None
+    cfg = SimConfig(physics=physics, gnss_profile=opts.gnss, seed=opts.seed, package=package, home=opts.home,
                     heading_deg=opts.heading_deg)
     return Simulation(cfg, copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, opts.gnss)),
                       storage=storage)

@@ -365,12 +365,10 @@ class CommandHandler:
             return ACCEPTED
         if not 0.1 <= speed <= 20.0 or kind not in (0, 1, 2, 3):
             raise CommandRefusedError(DENIED, "Speed: type 0..3, speed 0.1..20 m/s")
-        name = {0: "WPNAV_SPEED", 1: "WPNAV_SPEED", 2: "WPNAV_SPEED_UP", 3: "WPNAV_SPEED_DN"}[kind]
-        meta = self.v.params.meta(name)
-        value = min(max(speed * 100.0, meta.min), meta.max)
-        # As ArduCopter's GUIDED and AUTO, the speed holds until changed again (not stored: a mission's
-        # DO_CHANGE_SPEED does not persist either); the parameter itself is left as configured.
-        setattr(self.v.wpnav, {0: "speed", 1: "speed", 2: "speed_up", 3: "speed_dn"}[kind], value)
+        # As ArduCopter's GUIDED and AUTO: the speed holds until changed again or the mode is re-entered;
+        # the WPNAV_* parameters stay as configured (and as saved).
+        mode = self.v.auto.engine if self.v.modes.number == AUTO else self.v.guided
+        mode.change_speed(kind, speed)
         return ACCEPTED
 
     def _set_home(self, ch: Channel, cmd: Command) -> int:

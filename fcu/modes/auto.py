@@ -35,7 +35,7 @@ from fcu.modes.guided import GuidedMode, hold_setpoint
 from fcu.modes.land import Descent, LandParams
 from fcu.modes.rtl import RtlMode, RtlParams
 from fcu.params import param
-from fcu.trajectory import Limits, Waypoint, WpnavParams, rest_to_rest_profile, rest_to_rest_timing
+from fcu.trajectory import Waypoint, WpnavParams, rest_to_rest_profile, rest_to_rest_timing
 
 PAYLOAD_COMMANDS = frozenset({mi.DO_GRIPPER, mi.MANIP_REACH, mi.MANIP_STOW})
 YAW_DONE_RAD = math.radians(2.0)  # CONDITION_YAW is reached within this of the target heading
@@ -132,9 +132,6 @@ class AutoMode:
         self._stage: _Stage | None = None
         self._do_stage: _Stage | None = None
         self._ref = hold_setpoint(0, (0.0, 0.0, 0.0), 0.0)
-        self._speed_xy: float | None = None
-        self._speed_up: float | None = None
-        self._speed_dn: float | None = None
         self._roi: Vec3 | None = None
         self._yaw_override: float | None = None
         self._yaw_target: tuple[float, float] | None = None  # CONDITION_YAW: heading (rad), rate (rad/s)
@@ -237,9 +234,6 @@ class AutoMode:
                            ctx.manip_stowed, ctx.armed)
 
     # ---------------------------------------------------------------- helpers
-    def _limits_speed(self) -> float | None:
-        return self._speed_xy
-
     def _leg_yaw(self, here: Vec3, there: Vec3, yaw_param_deg: float) -> float:
         if math.isfinite(yaw_param_deg) and yaw_param_deg != 0.0 and self._roi is None:
             return wrap_pi(math.radians(yaw_param_deg))
@@ -258,18 +252,7 @@ class AutoMode:
     def _fly_to(self, target: Vec3, yaw_deg: float = math.nan) -> None:
         here = self.engine.reference.pos_ned_m
         yaw = self._leg_yaw(here, target, yaw_deg)
-        self._apply_speed_limits()
-        self.engine.fly_waypoints([Waypoint(target, yaw)], self._limits_speed())
-
-    def _apply_speed_limits(self) -> None:
-        # DO_CHANGE_SPEED's climb and descent speeds act through the engine's WPNAV copy.
-        if self._speed_up is not None or self._speed_dn is not None:
-            w = WpnavParams(self.wpnav.speed, self._speed_up * 100 if self._speed_up else self.wpnav.speed_up,
-                            self._speed_dn * 100 if self._speed_dn else self.wpnav.speed_dn, self.wpnav.accel,
-                            self.wpnav.yaw_rate)
-            self.engine.wpnav = w
-        else:
-            self.engine.wpnav = self.wpnav
+        self.engine.fly_waypoints([Waypoint(target, yaw)])
 
     def _location(self, item: MissionItem) -> Vec3 | None:
         """Where the item points; 0, 0 means "here" horizontally; altitude 0 in a relative frame
@@ -500,8 +483,11 @@ class AutoMode:
     def _hold_here_at(self, pos: Vec3) -> None:
         ctx = self.ctx
         assert ctx is not None
-        self.engine.enter(ModeContext(ctx.now_us, ctx.est._replace(pos_ned_m=pos), ctx.yaw_rad, ctx.rc,
-                                      ctx.home_ned_m, ctx.flying))
+        e = self.engine
+        speeds = (e.speed_xy, e.speed_up, e.speed_dn)  # a hold keeps the mission's DO_CHANGE_SPEED
+        e.enter(ModeContext(ctx.now_us, ctx.est._replace(pos_ned_m=pos), ctx.yaw_rad, ctx.rc, ctx.home_ned_m,
+                            ctx.flying))
+        e.speed_xy, e.speed_up, e.speed_dn = speeds
 
     # ---- circles (NAV_LOITER_TURNS)
     def _start_circle(self, st: _Stage, center: Vec3, radius: float, turns: float, ccw: bool,
@@ -512,7 +498,7 @@ class AutoMode:
         self._circle_center = center
         self._circle_r = radius
         self._circle_dir = -1.0 if ccw else 1.0
-        lim = Limits.from_params(self.wpnav, self._speed_xy)
+        lim = self.engine.limits()
         v = min(lim.speed_xy_m_s, math.sqrt(lim.accel_m_s2 * radius))
         angle = 2.0 * math.pi * turns
         self._circle_timing = rest_to_rest_timing(angle, v / radius, lim.accel_m_s2 / radius)
@@ -574,12 +560,7 @@ class AutoMode:
         kind, speed = round(item.param1), item.param2
         if speed == -1.0 or speed < 0:
             return True
-        if kind in (0, 1):
-            self._speed_xy = speed
-        elif kind == 2:
-            self._speed_up = speed
-        elif kind == 3:
-            self._speed_dn = speed
+        self.engine.change_speed(kind, speed)
         return True
 
     def _start_set_home(self, item: MissionItem, ctx: ModeContext, now: int) -> bool:

@@ -15,6 +15,7 @@ or a payload action is under way: it waits, holding, and starts when they are do
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from fcu.geometry import wrap_pi
 from fcu.messages import TrajectorySetpoint, Vec3
@@ -77,9 +78,35 @@ class GuidedMode:
         self._vel_yaw: float | None = None
         self._vel_us = 0
         self._last_us = 0
+        # DO_CHANGE_SPEED (m/s): ground, climb and descent speeds that hold until changed again or
+        # the mode is re-entered; the WPNAV_* parameters themselves stay as configured.
+        self.speed_xy: float | None = None
+        self.speed_up: float | None = None
+        self.speed_dn: float | None = None
+
+    def limits(self, speed_m_s: float | None = None) -> Limits:
+        """The trajectory limits: WPNAV_* with the DO_CHANGE_SPEED overrides; ``speed_m_s`` caps the leg."""
+        lim = Limits.from_params(self.wpnav, speed_m_s if speed_m_s is not None else self.speed_xy)
+        if self.speed_xy is not None:
+            lim = replace(lim, speed_xy_m_s=self.speed_xy)
+        if self.speed_up is not None:
+            lim = replace(lim, speed_up_m_s=self.speed_up)
+        if self.speed_dn is not None:
+            lim = replace(lim, speed_dn_m_s=self.speed_dn)
+        return lim
+
+    def change_speed(self, kind: int, speed_m_s: float) -> None:
+        """DO_CHANGE_SPEED: type 0 or 1 ground speed, 2 climb, 3 descent (m/s)."""
+        if kind in (0, 1):
+            self.speed_xy = speed_m_s
+        elif kind == 2:
+            self.speed_up = speed_m_s
+        elif kind == 3:
+            self.speed_dn = speed_m_s
 
     # ---------------------------------------------------------------- protocol
     def enter(self, ctx: ModeContext) -> None:
+        self.speed_xy = self.speed_up = self.speed_dn = None
         self.trajectory = None
         self._pending = None
         self._vel_target = None
@@ -104,7 +131,7 @@ class GuidedMode:
         now = ctx.now_us
         dt = max(0.0, (now - self._last_us) * 1e-6)
         self._last_us = now
-        climb = self.takeoff_seq.start(ctx, Limits.from_params(self.wpnav))
+        climb = self.takeoff_seq.start(ctx, self.limits())
         if climb is not None:
             self.trajectory = climb
         if not ctx.flying:
@@ -116,7 +143,7 @@ class GuidedMode:
             here = self._ref
             try:
                 self.trajectory = Trajectory(Waypoint(here.pos_ned_m, here.yaw_rad, hold), wps,
-                                             Limits.from_params(self.wpnav, speed), now)
+                                             self.limits(speed), now)
             except ValueError:
                 self.trajectory = None  # validated by the caller; a bad leg holds
             self.takeoff_seq.climbing = False
@@ -147,7 +174,7 @@ class GuidedMode:
         """
         # Validate now (the caller reports the error); the trajectory itself is built when it starts.
         Trajectory(Waypoint(self._ref.pos_ned_m, self._ref.yaw_rad, hold_start_s), waypoints,
-                   Limits.from_params(self.wpnav, speed_m_s), 0)
+                   self.limits(speed_m_s), 0)
         self._vel_target = None
         self.trajectory = None
         self.takeoff_seq.climbing = False
@@ -161,7 +188,7 @@ class GuidedMode:
     def set_velocity(self, now_us: int, vel_ned_m_s: Vec3, yaw_rad: float | None = None,
                      yaw_rate_rad_s: float | None = None) -> None:
         """Fly a velocity (NED, m/s), limited to the WPNAV speeds; refresh within 3 s or it stops."""
-        lim = Limits.from_params(self.wpnav)
+        lim = self.limits()
         vn, ve, vd = vel_ned_m_s
         h = math.hypot(vn, ve)
         if h > lim.speed_xy_m_s:
