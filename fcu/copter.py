@@ -393,6 +393,10 @@ class Copter:
         now = self.hal.now_us()
         st = self.sup_state
         if st.phase == Phase.DISARMED:
+            if self.home_ned_m is None and self.ahrs.usable(now) and self.origin() is not None \
+                    and self.estimator.health().arm_ready:
+                self.set_home_here()  # ArduCopter: home as soon as the EKF has a position; again at arming
+                self.send_statustext("Home set", SEV_INFO)
             return
         weight = (self.psc.mass + self.payload.mass_kg) * GRAVITY_M_S2
         low_thrust = self.motors.saturation.thrust_neg or self.act_sp.thrust_n < LOW_THRUST_FRAC * weight
@@ -580,8 +584,9 @@ class Copter:
         if self.armed:
             return
         ok, reason = self.prearm_check()
-        if not ok and not (force and self.est.valid):
-            raise CommandError(reason)
+        skip = force or self.sup.arming_check == 0
+        if not ok and not (skip and self.est.valid):
+            raise CommandError(reason if self.est.valid else "PreArm: no valid state estimate")
         now = self.hal.now_us()
         self._apply(Event.ARM)
         self.motors.desired = GROUND_IDLE

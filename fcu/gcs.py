@@ -212,7 +212,9 @@ class GcsServices:
             h &= ~S.MAV_SYS_STATUS_SENSOR_GPS
         if v.battery is None:
             h &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
-        return h
+        # No fence, so none is breached: ArduPilot reports GEOFENCE healthy whenever no fence has failed
+        # (MAVProxy's fence module reads a missing bit as a breach).
+        return h | S.MAV_SYS_STATUS_GEOFENCE
 
 
 __all__ = ["ArmMode", "GcsServices"]

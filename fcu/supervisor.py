@@ -94,6 +94,10 @@ def transition(phase: Phase, event: Event) -> Phase:
 class SupervisorParams:
     """Top-level safety parameters."""
 
+    arming_check: int = param("ARMING_CHECK", 1, "", 0, 1,
+                              "Pre-arm checks: 1 all (estimator, outputs, manipulator, mode), 0 none (an attitude "
+                              "estimate is still needed to arm). ArduPilot's is a bitmask; this vehicle has the "
+                              "all-or-nothing values.", integer=True, values=((0, "none"), (1, "all")))
     disarm_delay: float = param("DISARM_DELAY", 10, "s", 0, 127,
                                 "Disarm after this long armed on the ground without taking off (0 = never).")
     land_trigger_s: float = param("LAND_DET_TIME", 1.0, "s", 0.2, 5.0,

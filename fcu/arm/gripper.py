@@ -145,6 +145,13 @@ class GripperParams:
     timeout_s: float = param(
         "GRIP_TIMEOUT", 3.0, "s", 0.5, 30.0, "With feedback, a move not confirmed in this time fails."
     )
+    ack_progress: int = param(
+        "GRIP_ACK", 1, "", 0, 1,
+        "How DO_GRIPPER is acknowledged: 1 COMMAND_ACK IN_PROGRESS at once, then the final result when the "
+        "gripper confirms; 0 only the final result (for clients that cannot take IN_PROGRESS, e.g. MAVSDK "
+        "4.1's Gripper plugin). ArduPilot answers ACCEPTED before anything has moved.", integer=True,
+        values=((0, "final result only"), (1, "IN_PROGRESS, then the final result")),
+    )
 
 
 @dataclass(frozen=True, slots=True)

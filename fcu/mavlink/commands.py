@@ -184,13 +184,15 @@ class CommandHandler:
         sysid, compid = peer if peer is not None else (ch.peer or (0, 0))
         ch.send(MAV.MAVLink_command_ack_message(command, result, progress, 0, sysid, compid))
 
-    def _defer(self, ch: Channel, cmd: Command, check: Callable[[], int | None]) -> None:
-        """Answer IN_PROGRESS now and the final result when ``check`` gives one (see :meth:`update`)."""
+    def _defer(self, ch: Channel, cmd: Command, check: Callable[[], int | None], progress: bool = True) -> None:
+        """Answer IN_PROGRESS now (unless ``progress`` is False) and the final result when ``check`` gives
+        one (see :meth:`update`). A client that re-sends the command while it runs gets one final answer."""
         for d in self.deferred:  # the same command again from the same GCS replaces the old wait
             if d.command == cmd.command and d.ch is ch:
                 self.deferred.remove(d)
                 break
-        self._ack(ch, cmd.command, IN_PROGRESS, PROGRESS_UNKNOWN)
+        if progress:
+            self._ack(ch, cmd.command, IN_PROGRESS, PROGRESS_UNKNOWN)
         self.deferred.append(_Deferred(ch, ch.peer or (0, 0), cmd.command, self.now_us(), check))
 
     def update(self) -> None:
@@ -332,7 +334,7 @@ class CommandHandler:
                 return None
             return FAILED
 
-        self._defer(ch, cmd, check)
+        self._defer(ch, cmd, check, progress=bool(self.v.grip_params.ack_progress))
         return None
 
     def _set_servo(self, ch: Channel, cmd: Command) -> int:

@@ -181,9 +181,10 @@ def test_boot_identity_prearm_arming_and_home(fresh):
     assert len(beats) >= 3
     assert all(abs(b - a - 1_000_000) <= JITTER_US for a, b in itertools.pairwise(beats)), beats
 
-    # no home before arming
+    # home is set once the estimator is ready (as ArduCopter's), before arming, and sent to every GCS
     mark = gcs.command_long(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_HOME_POSITION)
-    assert ack_result(gcs, MAV.MAV_CMD_REQUEST_MESSAGE, mark) != MAV.MAV_RESULT_ACCEPTED
+    assert ack_result(gcs, MAV.MAV_CMD_REQUEST_MESSAGE, mark) == MAV.MAV_RESULT_ACCEPTED
+    assert lat_lon(gcs.wait("HOME_POSITION", since=mark).msg) == pytest.approx((HOME_LAT, HOME_LON), abs=1e-6)
 
     assert gcs.long(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == MAV.MAV_RESULT_ACCEPTED
     hb = heartbeat(gcs, lambda m: m.base_mode & ARMED_FLAG)
@@ -633,8 +634,9 @@ def test_upload_of_a_waypoint_file_and_download_over_tcp(ground):
     gcs = ground.tcp
     items = delivery_items()
     assert len(items) == 10
+    mark = gcs.mark()
     assert gcs.long(MAV.MAV_CMD_DO_SET_HOME, 1) == MAV.MAV_RESULT_ACCEPTED  # home here, as arming would
-    home = gcs.wait("HOME_POSITION", since=0, timeout_s=1.0).msg
+    home = gcs.wait("HOME_POSITION", since=mark, timeout_s=1.0).msg
     up = gcs.upload(items)
     assert up.result == MAV.MAV_MISSION_ACCEPTED
     assert [rx.msg.seq for rx in up.requests] == list(range(10))
