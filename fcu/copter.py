@@ -708,6 +708,8 @@ class Copter:
     def manip_result(self) -> str:
         """'' or 'moving' while a manipulator command runs; 'holding' / 'stowed' when done; else the failure."""
         p = self.payload
+        if not self.arm_params.enable:
+            return "not fitted"
         if p.last_manip_result is not None and p.last_manip_result not in (ArmResult.ACCEPTED, ArmResult.IN_PROGRESS):
             return f"command {p.last_manip_result.name.lower()}"
         if p.manip_moving:

@@ -99,6 +99,8 @@ class Payload:
 
     @property
     def manip_moving(self) -> bool:
+        if not self.manip_params.enable:
+            return False  # nothing fitted: a queued command will never run
         return (self._manip_cmd is not None or
                 (self.manip_out is not None and self.manip_out.status.mode == ArmMode.MOVING))
 

@@ -1,11 +1,15 @@
 """The ``quadarm`` command.
 
-    quadarm delivery [--mission FILE] [--out DIR] [--rigid | --no-payload] [--seed N] [--speedup X] [--gui]
-        Fly a delivery mission file (QGC WPL 110 or .plan; default
-        missions/delivery_path1.waypoints) in SITL, headless by default: the vehicle
-        carries the package in its gripper and DO_GRIPPER releases it. Writes plots, the
-        flight log and a short report to DIR. --rigid carries arm and package as one rigid
-        block (the flying-core configuration); --no-payload flies the bare airframe.
+    quadarm delivery [--mission FILE] [--out DIR] [--package held|none|N,E] [--rigid | --no-payload]
+                     [--seed N] [--speedup X] [--gui]
+        The main job. Starts `quadarm sitl` (its own process, headless), flies the mission
+        (default missions/delivery.waypoints: pick the package up with the arm, deliver it,
+        come back) through a real MAVLink socket with the ground-station tools, and judges the
+        delivery by where the package body rests in the simulator. Writes the tlog, the FCU's
+        log, the truth, summary.json / summary.md and plots to DIR (default out/delivery).
+        Exit 0 only when the package was delivered and the vehicle landed. --rigid carries arm
+        and package as one rigid block, --no-payload flies the bare airframe: no package, so
+        never a delivery.
     quadarm sitl [--speedup N] [--home LAT,LON,ALT_M,HEADING_DEG] [--vehicle arm|rigid] [--gui]
                  [--tcp HOST:PORT] [--udp-out HOST:PORT] [--storage DIR] [--seed N] [--gnss rtk|standard]
         Run the simulated vehicle as a MAVLink vehicle for a ground station, as ArduPilot's
@@ -15,7 +19,27 @@
     quadarm paramdoc [--check]
         Regenerate (or check) docs/parameters.md.
 
-Exit codes: 0 success, 1 the flight failed its checks, 2 bad usage.
+Ground-station commands, against ``quadarm sitl`` or any ArduCopter; each takes
+``--connect ENDPOINT`` (pymavlink syntax, default tcp:127.0.0.1:5760; udpin:0.0.0.0:14550
+listens for the SITL's UDP output) and ``--timeout S`` (how long to wait for the vehicle
+in each exchange, default 10 s; for gripper / reach / stow also the wait for the final
+acknowledgement, default 60 s):
+
+    quadarm upload FILE                  check a QGC WPL 110 or .plan file, upload it, report MISSION_ACK
+    quadarm download [FILE]              QGC WPL 110, or .plan by the extension; stdout without FILE
+    quadarm mission clear
+    quadarm params get NAME...           quadarm params set NAME VALUE
+    quadarm params save FILE             quadarm params load FILE     (ArduPilot .parm: NAME,VALUE lines)
+    quadarm arm [--force]                quadarm disarm [--force]
+    quadarm mode NAME                    ArduCopter mode name (any case) or number
+    quadarm takeoff ALT                  m above home, in GUIDED, armed
+    quadarm gripper grab|release         waits for the gripper to confirm (the final COMMAND_ACK)
+    quadarm reach X Y Z [--psi DEG] [--elbow 1|-1]    the manipulator (arm frame, m); quadarm stow
+    quadarm watch [--count N]            a status line at about 2 Hz
+    quadarm fly FILE [--flight-time S]   upload, GUIDED, arm, take off, AUTO, follow to the end (900 s at most)
+
+Exit codes: 0 success; 1 the operation failed (refused, timed out, the flight failed its
+checks or did not finish); 2 bad usage or a bad input file. Every error says what to fix.
 """
 
 from __future__ import annotations
@@ -30,55 +54,28 @@ from typing import Any
 
 
 def _delivery(args: argparse.Namespace) -> int:
-    from gcs_tools.files import atomic_write_text
-    from gcs_tools.mission import MissionError, load_mission
-    from gcs_tools.report import plot_tracking, write_summary
-    from sitl.arm_sim import HELD_PACKAGE
-    from sitl.physics import PhysicsConfig
-    from sitl.runner import SimConfig, Simulation
-    from sitl.scenarios import DeliveryConfig, fly_mission
+    """The main job: gcs_tools/delivery.py flies the mission through a real MAVLink socket and judges it."""
+    from gcs_tools.delivery import DeliveryError, DeliveryOptions, main_line, run
+    from gcs_tools.mission import MissionError
+
+    vehicle = "rigid" if args.rigid else "bare" if args.no_payload else "arm"
+    opts = DeliveryOptions(mission=args.mission, out=args.out, vehicle=vehicle, package=args.package,
+                           seed=args.seed, speedup=args.speedup, gui=args.gui)
+
+    def progress(line: str) -> None:
+        print(f"quadarm delivery: {line}", file=sys.stderr, flush=True)
 
     try:
-        mission = load_mission(args.mission)
+        summary, code = run(opts, progress)
     except MissionError as err:
-        print(f"quadarm: {err}", file=sys.stderr)
+        print(f"quadarm delivery: {err}", file=sys.stderr)
         return 2
-    arm = not (args.rigid or args.no_payload)
-    cfg = DeliveryConfig(((0.0, 0.0, 0.0),), payload=not args.no_payload, seed=args.seed, arm=arm)
-    sim = Simulation(SimConfig(physics=PhysicsConfig(payload=cfg.payload, arm=arm, gui=args.gui), seed=args.seed,
-                               speedup=args.speedup, package=HELD_PACKAGE if arm else None))
-    try:
-        rec, sim = fly_mission(mission, cfg, sim)
-        package = None if sim.arm_sim is None else {
-            "released": not sim.arm_sim.holding and sim.arm_sim.release_count > 0,
-            "position_enu_m": [round(v, 3) for v in sim.arm_sim.package_pos_enu()]}
-    except TimeoutError as err:
-        print(f"quadarm: the flight did not complete: {err}", file=sys.stderr)
+    except (DeliveryError, OSError) as err:
+        print(f"quadarm delivery: {err}", file=sys.stderr)
         return 1
-    finally:
-        sim.close()
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    rms, mx = rec.rms(), rec.max_abs()
-    result = {
-        "mission": str(args.mission),
-        "vehicle": "articulated arm + package" if arm else ("rigid arm + package" if cfg.payload else "bare"),
-        "estimator": sim.fcu.estimator.name,
-        "rms_m": {k: round(v, 5) for k, v in rms.items()},
-        "max_m": {k: round(v, 5) for k, v in mx.items()},
-        "events_s": [(round(t, 2), e) for t, e in rec.events],
-        "landed_and_disarmed": not sim.fcu.armed,
-        "package": package,
-        "statustext": [t for _, t in sim.fcu.statustext],
-    }
-    images = plot_tracking(rec, out, f"{Path(args.mission).name} (SITL, truth against reference)", stem="delivery")
-    atomic_write_text(out / "flight_log.csv", sim.fcu.log.to_text())
-    report = write_summary(out, "quadarm delivery mission", result, images)
-    print(json.dumps(result))
-    print(f"report: {report}")
-    delivered = result["package"] is None or not mission.actions or result["package"]["released"]
-    return 0 if result["landed_and_disarmed"] and delivered else 1
-
+    print(json.dumps(summary))
+    print(f"{main_line(summary)}; report {args.out / 'summary.md'}")
+    return code
 
 def _arg_type(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     """An argparse ``type=`` from a parser that raises ValueError: its message becomes the usage error."""
@@ -93,11 +90,20 @@ def _arg_type(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     return convert
 
 
-def _add_sitl_parser(sub: Any) -> None:
+SITL_HELP = "run the simulated vehicle for a ground station (MAVLink over TCP and UDP)"
+
+
+def _add_sitl_parser(sub: Any, full: bool = True) -> None:
+    """The ``sitl`` sub-command; ``full=False`` only names it: its options need :mod:`sitl.server`, whose
+    import loads PyBullet (a second of start-up, and a line PyBullet prints on stdout), which the
+    ground-station commands do without."""
+    if not full:
+        sub.add_parser("sitl", help=SITL_HELP)
+        return
     from sitl import server as srv
 
     tcp, udp = srv.DEFAULT_TCP, srv.DEFAULT_UDP_OUT
-    s = sub.add_parser("sitl", help="run the simulated vehicle for a ground station (MAVLink over TCP and UDP)")
+    s = sub.add_parser("sitl", help=SITL_HELP)
     s.add_argument("--speedup", type=_arg_type(srv.parse_speedup), default=1.0,
                    help="simulated seconds per wall-clock second (default 1; 0: as fast as possible)")
     s.add_argument("--home", type=_arg_type(srv.parse_home), default=None, metavar="LAT,LON,ALT_M,HEADING_DEG",
@@ -115,6 +121,11 @@ def _add_sitl_parser(sub: Any) -> None:
                    help=f"folder for parameters and mission, kept across restarts (default ./{srv.DEFAULT_STORAGE})")
     s.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")
     s.add_argument("--gnss", choices=srv.GNSS_PROFILES, default="rtk", help="GNSS receiver profile (default rtk)")
+    s.add_argument("--package", type=_arg_type(srv.parse_package), default="held", metavar="held|none|N,E",
+                   help="the package (arm vehicle): held in the gripper (default), none, or on the ground N,E metres "
+                        "north and east of home")
+    s.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="at the end, write the flight's truth (truth.csv, fcu_log.csv, sim.json) to DIR")
 
 
 def _sitl(args: argparse.Namespace) -> int:
@@ -125,35 +136,351 @@ def _sitl(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="quadarm sitl: %(message)s", stream=sys.stderr)
     return run_sitl(SitlOptions(speedup=args.speedup, home=home, heading_deg=heading, vehicle=args.vehicle,
                                 gui=args.gui, tcp=args.tcp, udp_out=args.udp_out, storage=args.storage,
-                                seed=args.seed, gnss=args.gnss))
+                                seed=args.seed, gnss=args.gnss, package=args.package, record=args.record))
+
+
+# ---------------------------------------------------------------------- ground-station commands
+DEFAULT_FINAL_TIMEOUT_S = 60.0  # gripper / reach / stow: the wait for the final acknowledgement, s
+DEFAULT_FLIGHT_TIME_S = 900.0  # fly: the longest the whole flight may take, s
+WATCH_PERIOD_S = 0.5  # watch: one line every this many seconds (about 2 Hz)
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise ValueError(f"{text!r}: give a positive number of seconds")
+    return value
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{text!r} is not a number") from None
+
+
+def _elbow(text: str) -> int:
+    if text not in ("1", "+1", "-1"):
+        raise ValueError(f"{text!r}: the elbow is 1 (up) or -1 (down)")
+    return int(text)
+
+
+def _count(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"{text!r}: give a whole number of lines >= 1")
+    return int(text)
+
+
+def _connect(args: argparse.Namespace):
+    from gcs_tools.vehicle import DEFAULT_TIMEOUT_S, Vehicle
+
+    return Vehicle.connect(args.connect, args.timeout if args.timeout is not None else DEFAULT_TIMEOUT_S)
+
+
+def _final_timeout(args: argparse.Namespace) -> float:
+    return args.timeout if args.timeout is not None else DEFAULT_FINAL_TIMEOUT_S
+
+
+def _upload(args: argparse.Namespace) -> int:
+    from gcs_tools.mission import load_for_upload
+    from quadarm_common.missionfile import read_mission_file, unchecked_vehicle_items
+
+    items = (unchecked_vehicle_items(read_mission_file(args.file)) if args.no_check
+             else load_for_upload(args.file))
+    with _connect(args) as v:
+        v.mission_upload(items)
+    print(f"MISSION_ACK: MAV_MISSION_ACCEPTED ({len(items)} items of {args.file.name}, home included, "
+          f"uploaded to {args.connect})")
+    return 0
+
+
+def _download(args: argparse.Namespace) -> int:
+    from gcs_tools.mission import mission_text, write_mission_file
+
+    with _connect(args) as v:
+        items = v.mission_download()
+    if not items:
+        print(f"the vehicle holds no mission{'; ' + str(args.file) + ' not written' if args.file else ''}",
+              file=sys.stderr)
+        return 0
+    if args.file is None:
+        sys.stdout.write(mission_text("stdout.waypoints", items))
+    else:
+        write_mission_file(args.file, items)
+        print(f"{len(items)} items (home included) written to {args.file}")
+    return 0
+
+
+def _mission(args: argparse.Namespace) -> int:
+    with _connect(args) as v:
+        v.mission_clear()
+    print("MISSION_ACK: MAV_MISSION_ACCEPTED (mission cleared)")
+    return 0
+
+
+def _params(args: argparse.Namespace) -> int:
+    from gcs_tools.parmfile import read_parm, write_parm
+
+    entries = read_parm(args.file) if args.action == "load" else []  # a bad file: exit 2 before connecting
+    with _connect(args) as v:
+        if args.action == "get":
+            for name in args.names:
+                pv = v.param_get(name)
+                print(f"{pv.name:<16} {pv.text}")
+        elif args.action == "set":
+            before, now = v.param_set(args.name, args.value)
+            print(f"{now.name:<16} {now.text} (was {before.text})")
+        elif args.action == "save":
+            values = v.param_list()
+            write_parm(args.file, values.values())
+            print(f"{len(values)} parameters written to {args.file}")
+        else:
+            _params_load(v, args.file, entries)
+    return 0
+
+
+def _params_load(v, path: Path, entries) -> None:
+    """Set every parameter of the file that differs from the vehicle's; report each refusal, then raise if any."""
+    from fcu.mavlink.param_protocol import float32
+    from gcs_tools.parmfile import ParamLoadError
+    from gcs_tools.vehicle import ParamRefusedError, VehicleTimeoutError, format_value
+
+    values = v.param_list()
+    refused: list[str] = []
+    changed = 0
+    for e in entries:
+        pv = values.get(e.name)
+        where = f"{path.name} line {e.line}: {e.name} {format_value(e.value)}"
+        if pv is None:
+            refused.append(f"{where}: no such parameter on the vehicle")
+            continue
+        if float32(pv.value) == float32(e.value):
+            continue
+        try:
+            v.param_set(e.name, e.value, known=pv)
+            changed += 1
+        except ParamRefusedError as err:
+            why = f" ({err.reason})" if err.reason else ""
+            refused.append(f"{where}: refused{why}; the vehicle keeps {format_value(err.held)}")
+        except VehicleTimeoutError as err:
+            refused.append(f"{where}: {err}")
+    for line in refused:
+        print(f"quadarm params load: {line}", file=sys.stderr)
+    print(f"{len(entries)} parameters in {path}: {changed} changed, {len(entries) - changed - len(refused)} "
+          f"already so, {len(refused)} refused")
+    if refused:
+        raise ParamLoadError(f"{len(refused)} of {len(entries)} parameters refused (listed above)")
+
+
+def _arm(args: argparse.Namespace) -> int:
+    with _connect(args) as v:
+        result = v.arm(args.force) if args.cmd == "arm" else v.disarm(args.force)
+    print(result.describe())
+    return 0
+
+
+def _mode(args: argparse.Namespace) -> int:
+    from gcs_tools.vehicle import mode_name, mode_number
+
+    number = mode_number(args.name)  # an unknown name: exit 2 before connecting
+    with _connect(args) as v:
+        v.set_mode(number)
+    print(f"COMMAND_ACK for MAV_CMD_DO_SET_MODE: ACCEPTED (mode {mode_name(number)}, {number})")
+    return 0
+
+
+def _takeoff(args: argparse.Namespace) -> int:
+    with _connect(args) as v:
+        print(v.takeoff(args.alt).describe())
+    return 0
+
+
+def _gripper(args: argparse.Namespace) -> int:
+    with _connect(args) as v:
+        print(v.gripper(args.action == "grab", final_timeout_s=_final_timeout(args)).describe())
+    return 0
+
+
+def _reach(args: argparse.Namespace) -> int:
+    with _connect(args) as v:
+        print(v.manip_reach(args.x, args.y, args.z, args.psi, args.elbow,
+                            final_timeout_s=_final_timeout(args)).describe())
+    return 0
+
+
+def _stow(args: argparse.Namespace) -> int:
+    with _connect(args) as v:
+        print(v.manip_stow(final_timeout_s=_final_timeout(args)).describe())
+    return 0
+
+
+def _watch(args: argparse.Namespace) -> int:
+    import time
+
+    from gcs_tools.vehicle import VehicleTimeoutError
+
+    with _connect(args) as v:
+        v.request_streams()
+        v.load_grip_pwm()
+        print(f"watching {args.connect} (gripper: the commanded servo pulse and the last gripper STATUSTEXT; "
+              "MAVLink has no gripper-state message)", flush=True)
+        lines = 0
+        next_line = time.monotonic()
+        while args.count is None or lines < args.count:
+            v.pump(max(0.0, next_line - time.monotonic()))
+            next_line += WATCH_PERIOD_S
+            age = None if v.last_heartbeat_s is None else time.monotonic() - v.last_heartbeat_s
+            if age is not None and age > v.timeout_s:
+                raise VehicleTimeoutError(f"lost {args.connect}: no HEARTBEAT for {age:.0f} s")
+            print(v.status().line(), flush=True)
+            lines += 1
+    return 0
+
+
+def _fly(args: argparse.Namespace) -> int:
+    from gcs_tools.flight import fly
+    from gcs_tools.mission import load_plan
+
+    plan = load_plan(args.file)  # a bad file: exit 2 before connecting
+    with _connect(args) as v:
+        report = fly(v, plan, lambda line: print(line, flush=True),
+                     args.flight_time)
+    print(f"flight complete in {report.duration_s:.1f} s: reached items {list(report.reached)}; "
+          f"{report.status_line}")
+    return 0
+
+
+def _link_options() -> argparse.ArgumentParser:
+    from gcs_tools.vehicle import DEFAULT_ENDPOINT
+
+    link = argparse.ArgumentParser(add_help=False)
+    link.add_argument("--connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                      help=f"the vehicle, in pymavlink syntax (default {DEFAULT_ENDPOINT}; udpin:0.0.0.0:14550 "
+                           "listens for quadarm sitl's UDP output)")
+    link.add_argument("--timeout", type=_arg_type(_positive), default=None, metavar="S",
+                      help="how long to wait for the vehicle in each exchange (default 10 s; gripper, reach, stow: "
+                           f"also for the final acknowledgement, default {DEFAULT_FINAL_TIMEOUT_S:g} s)")
+    return link
+
+
+def _add_gcs_parsers(sub: Any) -> None:
+    link = _link_options()
+    u = sub.add_parser("upload", parents=[link], help="check a mission file and upload it")
+    u.add_argument("file", type=Path, metavar="FILE", help="QGC WPL 110 (.waypoints) or QGroundControl .plan")
+    u.add_argument("--no-check", action="store_true", help=argparse.SUPPRESS)  # let the vehicle judge (tests)
+    u.set_defaults(func=_upload)
+    d = sub.add_parser("download", parents=[link], help="download the mission (QGC WPL 110, or .plan by extension)")
+    d.add_argument("file", type=Path, nargs="?", default=None, metavar="FILE", help="where to write (default stdout)")
+    d.set_defaults(func=_download)
+    m = sub.add_parser("mission", help="mission operations")
+    msub = m.add_subparsers(dest="action", required=True)
+    msub.add_parser("clear", parents=[link], help="clear the vehicle's mission").set_defaults(func=_mission)
+    p = sub.add_parser("params", help="parameters: get, set, save, load")
+    psub = p.add_subparsers(dest="action", required=True)
+    g = psub.add_parser("get", parents=[link], help="print parameters")
+    g.add_argument("names", nargs="+", metavar="NAME")
+    s = psub.add_parser("set", parents=[link], help="set a parameter; prints the value the vehicle now holds")
+    s.add_argument("name", metavar="NAME")
+    s.add_argument("value", type=_arg_type(_number), metavar="VALUE")
+    sv = psub.add_parser("save", parents=[link], help="write every parameter to an ArduPilot .parm file")
+    sv.add_argument("file", type=Path, metavar="FILE")
+    ld = psub.add_parser("load", parents=[link], help="set the parameters of a .parm file; lists every refusal")
+    ld.add_argument("file", type=Path, metavar="FILE")
+    for q in (g, s, sv, ld):
+        q.set_defaults(func=_params)
+    for name, text in (("arm", "arm the motors"), ("disarm", "disarm the motors")):
+        a = sub.add_parser(name, parents=[link], help=text)
+        a.add_argument("--force", action="store_true",
+                       help="skip the pre-arm checks / disarm in flight (MAVLink's 21196)")
+        a.set_defaults(func=_arm)
+    mo = sub.add_parser("mode", parents=[link], help="change the flight mode")
+    mo.add_argument("name", metavar="NAME", help="ArduCopter mode name (GUIDED, AUTO, LAND, ...; any case) or number")
+    mo.set_defaults(func=_mode)
+    t = sub.add_parser("takeoff", parents=[link], help="take off in GUIDED (armed) to ALT m above home")
+    t.add_argument("alt", type=_arg_type(_number), metavar="ALT")
+    t.set_defaults(func=_takeoff)
+    gr = sub.add_parser("gripper", parents=[link], help="DO_GRIPPER; waits until the gripper confirms")
+    gr.add_argument("action", choices=("grab", "release"))
+    gr.set_defaults(func=_gripper)
+    r = sub.add_parser("reach", parents=[link], help="move the gripper to X Y Z of the arm frame (m; hovering)")
+    for axis in ("x", "y", "z"):
+        r.add_argument(axis, type=_arg_type(_number), metavar=axis.upper())
+    r.add_argument("--psi", type=_arg_type(_number), default=float("nan"), metavar="DEG",
+                   help="approach angle (deg; default 90, straight down)")
+    r.add_argument("--elbow", type=_arg_type(_elbow), default=1, metavar="1|-1", help="elbow up (1) or down (-1)")
+    r.set_defaults(func=_reach)
+    sub.add_parser("stow", parents=[link], help="fold the manipulator").set_defaults(func=_stow)
+    w = sub.add_parser("watch", parents=[link], help="a live status line (mode, armed, position, battery, mission "
+                                                     "item, gripper) at about 2 Hz")
+    w.add_argument("--count", type=_arg_type(_count), default=None, metavar="N", help="stop after N lines")
+    w.set_defaults(func=_watch)
+    f = sub.add_parser("fly", parents=[link], help="upload, arm, take off, fly in AUTO to the end")
+    f.add_argument("file", type=Path, metavar="FILE", help="QGC WPL 110 (.waypoints) or QGroundControl .plan")
+    f.add_argument("--flight-time", type=_arg_type(_positive), default=DEFAULT_FLIGHT_TIME_S, metavar="S",
+                   help=f"the longest the whole flight may take (default {DEFAULT_FLIGHT_TIME_S:g} s)")
+    f.set_defaults(func=_fly)
+
+
+def _run_gcs(args: argparse.Namespace) -> int:
+    """Run a ground-station command; typed errors become exit codes (1 failed, 2 bad input) and a message."""
+    from gcs_tools.vehicle import UsageError, VehicleError
+    from quadarm_common.missionfile import MissionError
+
+    what = args.cmd if getattr(args, "action", None) is None else f"{args.cmd} {args.action}"
+    try:
+        return args.func(args)
+    except (UsageError, MissionError) as err:
+        print(f"quadarm {what}: {err}", file=sys.stderr)
+        return 2
+    except VehicleError as err:
+        print(f"quadarm {what}: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:  # a file that cannot be written, a socket that fails mid-way
+        print(f"quadarm {what}: {err}", file=sys.stderr)
+        return 1
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadarm", description="quadarm flight stack tools")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    d = sub.add_parser("delivery", help="fly the delivery path in SITL and write a report")
-    d.add_argument("--mission", type=Path, default=Path("missions/delivery_path1.waypoints"),
-                   help="mission file, QGC WPL 110 or .plan (default missions/delivery_path1.waypoints)")
+    d = sub.add_parser("delivery", help="the main job: fly a delivery mission in SITL over MAVLink and report")
+    d.add_argument("--mission", type=Path, default=None,
+                   help="mission file, QGC WPL 110 or .plan (default missions/delivery.waypoints)")
+    d.add_argument("--package", default=None, metavar="held|none|N,E",
+                   help="where the package starts (default: where the mission expects it, see missions/README.md)")
     d.add_argument("--out", type=Path, default=Path("out/delivery"), help="output folder (default out/delivery)")
     kind = d.add_mutually_exclusive_group()
     kind.add_argument("--rigid", action="store_true", help="arm and package as one rigid block below the body")
     kind.add_argument("--no-payload", action="store_true", help="fly the bare airframe, no arm, no package")
     d.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")
-    d.add_argument("--speedup", type=float, default=None, help="pace at N× real time (default: as fast as possible)")
+    d.add_argument("--speedup", type=float, default=0.0,
+                   help="pace the vehicle at N× real time (default 0: as fast as possible)")
     d.add_argument("--gui", action="store_true", help="open the PyBullet GUI")
-    _add_sitl_parser(sub)
+    argv = sys.argv[1:] if argv is None else argv
+    first = next((a for a in argv if not a.startswith("-")), None)
+    _add_sitl_parser(sub, full=first in (None, "sitl"))
     p = sub.add_parser("paramdoc", help="regenerate or check docs/parameters.md")
     p.add_argument("--check", action="store_true")
+    _add_gcs_parsers(sub)
     args = ap.parse_args(argv)
     if args.cmd == "delivery":
-        if args.speedup is not None and args.speedup <= 0:
-            ap.error("--speedup must be positive")
+        from gcs_tools.delivery import DEFAULT_MISSION
+
+        if not (args.speedup >= 0):
+            ap.error("--speedup must be 0 (as fast as possible) or positive")
+        if args.mission is None:
+            args.mission = DEFAULT_MISSION
         return _delivery(args)
     if args.cmd == "sitl":
         return _sitl(args)
-    from gcs_tools.paramdoc import main as paramdoc_main
+    if args.cmd == "paramdoc":
+        from gcs_tools.paramdoc import main as paramdoc_main
 
-    return paramdoc_main(["--check"] if args.check else [])
+        return paramdoc_main(["--check"] if args.check else [])
+    return _run_gcs(args)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from fcu.arm.gripper import GripState
 from fcu.copter import Copter
 from fcu.trajectory import Waypoint
-from gcs_tools.mission import LocalMission, LocalWaypoint
+from quadarm_common.missionfile import LocalMission, LocalWaypoint
 from sitl.arm_sim import HELD_PACKAGE
 from sitl.physics import PhysicsConfig
 from sitl.runner import SimConfig, Simulation

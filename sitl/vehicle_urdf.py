@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from gcs_tools.files import atomic_write_text
+from quadarm_common.files import atomic_write_text
 from sitl.airframe import M300, Airframe
 
 ASSETS = Path(__file__).resolve().parent / "assets"

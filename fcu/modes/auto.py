@@ -612,7 +612,15 @@ class AutoMode:
             return True
         return False
 
+    def _manip_fitted(self) -> bool:
+        if self.svc.manip_result() == "not fitted":
+            self.svc.mission_statustext("Mission: no arm fitted (ARM_ENABLE 0)")
+            return False
+        return True
+
     def _start_reach(self, item: MissionItem, ctx: ModeContext, now: int) -> bool:
+        if not self._manip_fitted():
+            return False
         psi = math.pi / 2 if not math.isfinite(item.param4) else math.radians(item.param4)
         elbow = -1 if item.x < 0 else 1
         self.svc.manip_reach((item.param1, item.param2, item.param3), psi, elbow)
@@ -627,6 +635,8 @@ class AutoMode:
         return True
 
     def _start_stow(self, item: MissionItem, ctx: ModeContext, now: int) -> bool:
+        if not self._manip_fitted():
+            return False
         self.svc.manip_stow()
         return True
 
