@@ -151,8 +151,10 @@ def transfer_times(sizes: list[int]) -> dict:
                     for n in sizes:
                         up = _upload(m, _items(n))
                         down = _download(m, n)
-                        out.setdefault(f"upload_s{key}", {}).setdefault(transport, {})[str(n)] = round(up, 3)
-                        out.setdefault(f"download_s{key}", {}).setdefault(transport, {})[str(n)] = round(down, 3)
+                        # TCP under the keys ("upload_s", "upload_s_fast", ...), UDP beside them ("_udp")
+                        tr = "" if transport == "tcp" else "_udp"
+                        out.setdefault(f"upload_s{key}{tr}", {})[str(n)] = round(up, 3)
+                        out.setdefault(f"download_s{key}{tr}", {})[str(n)] = round(down, 3)
                 finally:
                     m.close()
     return out
@@ -239,7 +241,7 @@ def _table(res: dict, sizes: list[int]) -> str:
     for key, label in (("upload_s", "upload at 1×"), ("download_s", "download at 1×"),
                        ("upload_s_fast", "upload, fastest"), ("download_s_fast", "download, fastest")):
         for tr in ("tcp", "udp"):
-            vals = res[key][tr]
+            vals = res[key if tr == "tcp" else f"{key}_udp"]
             per = vals[str(sizes[-1])] / sizes[-1] * 1000
             rows.append(f"| {label} | {tr.upper()} | " + " | ".join(f"{vals[str(n)]:.3f} s" for n in sizes)
                         + f" | {per:.2f} ms |")
@@ -258,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     res["streams"] = stream_rates()
     res.update(link_cost(args.rtf_seconds, args.rtf_runs))
     big = str(max(sizes))
-    up_700 = max(res["upload_s"]["tcp"][big], res["upload_s"]["udp"][big])
+    up_700 = max(res["upload_s"][big], res["upload_s_udp"][big])
     per_item_ticks = up_700 / int(big) / TICK_S
     res["targets"] = {
         f"upload {big} items at 1x <= {TARGET_700_S} s": {"figure": up_700, "met": up_700 <= TARGET_700_S},
