@@ -7,8 +7,6 @@ the clock, and where its PWM outputs go. ``truth_state`` is the one SITL-only ex
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -16,36 +14,11 @@ from pathlib import Path
 from fcu.geo import GeoPoint
 from fcu.hal import MemoryStorage
 from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
+from quadarm_common.files import atomic_write_bytes
 from sitl.physics import QuadPhysics
 
 LINK_CHANNELS = 4  # ground-station links: channel 0 is UDP out, 1-3 take TCP clients (sitl/server.py)
 LINK_TX_LIMIT = 1 << 20  # bytes queued per channel before writes are dropped (a full radio buffer)
-NEW_FILE_MODE = 0o644  # rw-r--r--, as an ordinary new file under the usual umask 022
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` beside ``path`` in a temporary file, flush it to disk, rename it over ``path``.
-
-    Readers see the old file or the new one, never a partial write. (The simulator's own copy
-    of ``gcs_tools.files.atomic_write_bytes``: ``sitl/`` does not import the tools above it.)
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        # mkstemp makes the file private (0600); give it the mode a plain write would have.
-        os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else NEW_FILE_MODE)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 class FileStorage:
     """Named blobs in a directory, replaced atomically (write temp, fsync, rename)."""
 

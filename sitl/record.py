@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 
 from fcu.geometry import quat_to_euler
-from sitl.hal_sim import atomic_write_bytes
+from quadarm_common.files import atomic_write_bytes
 from sitl.runner import Simulation
 
 RECORD_RATE_HZ = 20
