@@ -35,7 +35,7 @@ from pathlib import Path
 from fcu.geo import GeoPoint
 from gcs_tools import flightreport
 from gcs_tools.flight import fly
-from gcs_tools.mission import load_plan
+from gcs_tools.mission import MissionError, load_plan
 from gcs_tools.vehicle import Vehicle
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -126,6 +126,9 @@ def _tlog_events(tlog: Path) -> tuple[list[tuple[float, str]], int]:
 def run(opts: DeliveryOptions, progress: Callable[[str], None]) -> tuple[dict, int]:
     """Fly and judge; returns (summary, exit code)."""
     plan = load_plan(opts.mission)
+    if plan.takeoff is None:
+        raise MissionError(f"{opts.mission.name}: the first navigation item must be NAV_TAKEOFF (22): the vehicle "
+                           "starts on the ground, and AUTO flies from there only through a take-off")
     package = opts.package or PACKAGE_FOR_MISSION.get(opts.mission.name, "held")
     if opts.vehicle != "arm":
         package = "none"
