@@ -23,7 +23,6 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from fcu.arm.servo_manager import ArmMode
 from fcu.mavlink.commands import CommandHandler
 from fcu.mavlink.link import GcsLink
 from fcu.mavlink.mission_protocol import MissionProtocol
@@ -217,4 +216,4 @@ class GcsServices:
         return h | S.MAV_SYS_STATUS_GEOFENCE
 
 
-__all__ = ["ArmMode", "GcsServices"]
+__all__ = ["GcsServices"]
