@@ -16,6 +16,10 @@
         SITL does: TCP server on 127.0.0.1:5760 (3 clients), UDP out to 127.0.0.1:14550,
         paced at 1x real time (0: as fast as possible), parameters and mission kept in
         ./quadarm-sitl. SIGINT or SIGTERM stops it (parameters saved, exit code 0).
+    quadarm campaign SPEC.toml [--backend local|ray] [--workers N] [--address ADDR] [--out DIR] [--resume]
+    quadarm campaign report DIR [--by AXIS]
+        A seeded sweep of in-process SITL flights, one fresh process per run (gcs_tools/campaign.py);
+        a SQLite row per run in DIR/results.sqlite, then report.md, report.csv and plots.
     quadarm paramdoc [--check]
         Regenerate (or check) docs/parameters.md.
 
@@ -464,6 +468,15 @@ def main(argv: list[str] | None = None) -> int:
     _add_sitl_parser(sub, full=first in (None, "sitl"))
     p = sub.add_parser("paramdoc", help="regenerate or check docs/parameters.md")
     p.add_argument("--check", action="store_true")
+    ca = sub.add_parser("campaign", help="run a seeded sweep of SITL flights (SPEC.toml), or 'report DIR'")
+    ca.add_argument("spec", help="the campaign spec (TOML), or 'report' to summarise the folder DIR")
+    ca.add_argument("dir", nargs="?", default=None, help="with 'report': the campaign's output folder")
+    ca.add_argument("--backend", choices=("local", "ray"), default="local", help="process pool or Ray (default local)")
+    ca.add_argument("--workers", type=int, default=None, help="parallel runs (default: the cores)")
+    ca.add_argument("--address", default=None, help="with --backend ray: join this cluster (default: start one)")
+    ca.add_argument("--out", default=None, help="output folder (default out/campaigns/NAME)")
+    ca.add_argument("--resume", action="store_true", help="run only the runs the database does not hold")
+    ca.add_argument("--by", default=None, help="with 'report': group by this axis (default: every swept axis)")
     _add_gcs_parsers(sub)
     args = ap.parse_args(argv)
     if args.cmd == "delivery":
@@ -480,6 +493,10 @@ def main(argv: list[str] | None = None) -> int:
         from gcs_tools.paramdoc import main as paramdoc_main
 
         return paramdoc_main(["--check"] if args.check else [])
+    if args.cmd == "campaign":
+        from gcs_tools.campaign import main as campaign_main
+
+        return campaign_main(args)
     return _run_gcs(args)
 
 

@@ -1,0 +1,160 @@
+"""Campaigns end to end: real SITL flights identical on every backend and worker count, failures recorded,
+resume after a kill (gcs_tools/campaign.py).
+
+The executor tests that need no physics use the spec's ``flight = "synthetic"`` stand-in: 0.2 s per run,
+seeded metrics; seed 9001 raises, 9002 hangs, 9003 kills its own process.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from gcs_tools.campaign import DB_NAME, ResultsDb, load_spec, run_campaign
+
+pytestmark = pytest.mark.sitl
+ROOT = Path(__file__).resolve().parents[2]
+VOLATILE = ("wall_s", "finished_at")  # wall-clock columns: the only ones allowed to differ between backends
+
+# Two delivery flights that differ in every kind of axis: seed, wind, model mismatch, GNSS profile.
+REAL_SPEC = f"""[campaign]
+name = "real"
+mission = "{ROOT / 'missions' / 'delivery.waypoints'}"
+package = [5.35, 3.0]
+combine = "cases"
+run_timeout_s = 100
+[[cases]]
+seed = 1
+[[cases]]
+seed = 2
+gnss = "standard"
+wind_speed_m_s = 3.0
+wind_from_deg = 90
+mass_err = 0.1
+inertia_err = -0.2
+"""
+
+
+def _synthetic(tmp_path: Path, seeds: list[int], timeout_s: float = 2.0) -> Path:
+    p = tmp_path / "syn.toml"
+    p.write_text(f'[campaign]\nname = "syn"\nmission = "{ROOT / "missions" / "delivery.waypoints"}"\n'
+                 f'flight = "synthetic"\nrun_timeout_s = {timeout_s}\n[axes]\nseed = {seeds}\nmass_err = [0.0, 0.1]\n')
+    return p
+
+
+def _rows(out: Path) -> dict[str, dict]:
+    db = ResultsDb(out / DB_NAME)
+    try:
+        return {r["key"]: {k: v for k, v in r.items() if k not in VOLATILE} for r in db.rows()}
+    finally:
+        db.close()
+
+
+@pytest.fixture(scope="module")
+def ray_cluster() -> Iterator[None]:
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def real_local_2(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, dict]]:
+    tmp = tmp_path_factory.mktemp("real")
+    (tmp / "real.toml").write_text(REAL_SPEC)
+    spec = load_spec(tmp / "real.toml")
+    summary = run_campaign(spec, tmp / "local2", "local", workers=2, show_progress=False)
+    assert summary == {**summary, "runs": 2, "ran": 2, "failed": 0}
+    return tmp, _rows(tmp / "local2")
+
+
+def test_real_flights_deliver_and_report_every_metric(real_local_2: tuple[Path, dict[str, dict]]) -> None:
+    _, rows = real_local_2
+    calm, windy = sorted(rows.values(), key=lambda r: r["seed"])
+    for r in (calm, windy):
+        assert r["status"] == "done" and r["error"] is None, r["error"]
+        assert r["delivered"] in (0, 1) and r["drop_error_m"] >= 0.0
+        assert 0.0 < r["rms_3d_m"] < r["peak_3d_m"] < 5.0
+        assert 100.0 < r["consumed_mah"] < 1000.0 and r["failsafes"] == 0
+    assert calm["delivered"] == 1 and calm["drop_error_m"] < 0.5 and calm["peak_3d_m"] < 0.2
+    assert (windy["gnss"], windy["wind_speed_m_s"], windy["mass_err"]) == ("standard", 3.0, 0.1)
+    # The axes reached the flight: a standard (metre-class) receiver, wind and a wrong model track worse.
+    assert windy["rms_3d_m"] > 5 * calm["rms_3d_m"]
+
+
+def test_real_flights_are_identical_with_one_worker(real_local_2: tuple[Path, dict[str, dict]]) -> None:
+    tmp, rows2 = real_local_2
+    run_campaign(load_spec(tmp / "real.toml"), tmp / "local1", "local", workers=1, show_progress=False)
+    assert _rows(tmp / "local1") == rows2
+
+
+def test_real_flights_are_identical_on_ray(real_local_2: tuple[Path, dict[str, dict]], ray_cluster: None) -> None:
+    tmp, rows2 = real_local_2
+    run_campaign(load_spec(tmp / "real.toml"), tmp / "ray", "ray", show_progress=False)
+    assert _rows(tmp / "ray") == rows2
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_raising_hanging_and_dying_runs_are_recorded_failed(tmp_path: Path, backend: str,
+                                                            request: pytest.FixtureRequest) -> None:
+    if backend == "ray":
+        request.getfixturevalue("ray_cluster")
+    spec = load_spec(_synthetic(tmp_path, [1, 9001, 9002, 9003]))
+    t0 = time.perf_counter()
+    summary = run_campaign(spec, tmp_path / "out", backend, workers=2, show_progress=False)
+    assert time.perf_counter() - t0 < 30.0  # the hanging runs were cut at their 2 s time-out
+    assert (summary["ran"], summary["failed"]) == (8, 6)
+    rows = _rows(tmp_path / "out")
+    by_seed = {(r["seed"], r["mass_err"]): r for r in rows.values()}
+    for m in (0.0, 0.1):
+        assert by_seed[(1, m)]["status"] == "done"
+        assert "synthetic failure for seed 9001" in by_seed[(9001, m)]["error"]
+        assert "timed out after 2 s" in by_seed[(9002, m)]["error"]
+        died = by_seed[(9003, m)]["error"]
+        assert ("exit code 3" in died) if backend == "local" else ("WorkerCrashedError" in died), died
+        assert all(by_seed[(s, m)]["status"] == "failed" for s in (9001, 9002, 9003))
+
+
+def test_resume_after_a_kill_keeps_every_row_once(tmp_path: Path) -> None:
+    spec_path = _synthetic(tmp_path, list(range(1, 11)))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "gcs_tools.cli", "campaign", str(spec_path), "--out", str(out), "--workers", "1"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 60.0
+    n = 0
+    while n < 4 and time.monotonic() < deadline:
+        time.sleep(0.1)
+        if (out / DB_NAME).exists():
+            with sqlite3.connect(out / DB_NAME) as conn:
+                try:
+                    n = conn.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+                except sqlite3.OperationalError:  # the table is not created yet
+                    n = 0
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = _finish_times(out)
+    assert 4 <= len(before) < 20
+    refused = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert refused.returncode == 1 and "--resume" in refused.stderr
+    done = subprocess.run([*cmd, "--resume"], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    after = _finish_times(out)
+    assert len(after) == 20
+    assert all(after[k] == before[k] for k in before)  # finished rows kept as they were, none run twice
+    assert (out / "report.md").exists() and (out / "report.csv").exists()
+
+
+def _finish_times(out: Path) -> dict[str, dict]:
+    """Every row with its finish time (a row run twice would change it)."""
+    with sqlite3.connect(out / DB_NAME) as conn:
+        return {k: {"finished_at": t, "status": s} for k, t, s in conn.execute(
+            "SELECT key, finished_at, status FROM runs")}

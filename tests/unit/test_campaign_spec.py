@@ -1,0 +1,131 @@
+"""Campaign specs: what they expand to, and every error naming its key and line (gcs_tools/campaign.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_tools.campaign import AXIS_DEFAULTS, SpecError, load_spec, tracking_per_axis, wind_enu
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+HEAD = f'[campaign]\nname = "t"\nmission = "{MISSIONS / "delivery.waypoints"}"\n'
+
+
+def _spec(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "spec.toml"
+    p.write_text(text)
+    return p
+
+
+def test_product_expands_every_combination_over_the_base(tmp_path: Path) -> None:
+    s = load_spec(_spec(tmp_path, HEAD + '[base]\nestimator = "truth"\n[axes]\nseed = [1, 2, 3]\n'
+                                   'wind_speed_m_s = [0, 2.5]\n'))
+    assert len(s.runs) == 6
+    assert s.swept == ("seed", "wind_speed_m_s")
+    assert {(r["seed"], r["wind_speed_m_s"]) for r in s.runs} == {(a, b) for a in (1, 2, 3) for b in (0, 2.5)}
+    assert all(r["estimator"] == "truth" and r["gnss"] == AXIS_DEFAULTS["gnss"] for r in s.runs)
+    assert len({s.run_key(r) for r in s.runs}) == 6
+
+
+def test_cases_are_taken_as_listed(tmp_path: Path) -> None:
+    s = load_spec(_spec(tmp_path, HEAD.replace('name = "t"', 'name = "t"\ncombine = "cases"')
+                        + '[[cases]]\nseed = 4\n[[cases]]\nseed = 4\nmass_err = 0.1\n'))
+    assert [(r["seed"], r["mass_err"]) for r in s.runs] == [(4, 0.0), (4, 0.1)]
+    assert s.swept == ("seed", "mass_err")
+
+
+def test_shipped_examples_load() -> None:
+    sizes = {p.stem: len(load_spec(p).runs) for p in sorted((MISSIONS / "campaigns").glob("*.toml"))}
+    assert sizes == {"estimator_seeds": 8, "model_mismatch": 15, "wind_sweep": 24}
+
+
+CASES_HEAD = HEAD.replace('name = "t"', 'name = "t"\ncombine = "cases"')
+# (spec text, line expected in the message, text expected in the message)
+ERRORS = [
+    (HEAD + "[axes]\nseed = [1]\n[extra]\nx = 1\n", 6, "extra: unknown table or key"),
+    (HEAD + "colour = 3\n[axes]\nseed = [1]\n", 4, "campaign.colour: unknown key"),
+    (HEAD + "[axes]\nseed = [1]\nwind_speed = [1]\n", 6, "axes.wind_speed: unknown axis"),
+    (HEAD + "[axes]\nturbulence = [0.1]\n", 5, "axes.turbulence: not supported yet"),
+    (HEAD + "[axes]\nfaults = [1]\n", 5, "axes.faults: not supported yet"),
+    (HEAD + '[axes]\nseed = [1, "2"]\n', 5, "axes.seed: must be an integer"),
+    (HEAD + "[axes]\nseed = [1.5]\n", 5, "axes.seed: must be an integer"),
+    (HEAD + '[axes]\nestimator = ["ekf2"]\n', 5, "axes.estimator: must be one of"),
+    (HEAD + '[axes]\ngnss = ["rtk", "dgps"]\n', 5, "axes.gnss: must be one of"),
+    (HEAD + "[axes]\nwind_speed_m_s = [-1]\n", 5, "axes.wind_speed_m_s: must be in"),
+    (HEAD + "[axes]\nmass_err = [true]\n", 5, "axes.mass_err: must be a finite number"),
+    (HEAD + "[axes]\nmass_err = nan\n", 5, "axes.mass_err: must be a non-empty list"),
+    (HEAD + "[axes]\nseed = []\n", 5, "axes.seed: must be a non-empty list"),
+    (HEAD + "[axes]\nseed = [1, 1]\n", 5, "axes.seed: repeats a value"),
+    (HEAD + "[base]\nseed = 1\n[axes]\nseed = [1, 2]\n", 7, "axes.seed: is both swept"),
+    (HEAD + '[base]\nvehicle = "bare"\n[axes]\nseed = [1]\n', 5, "base.vehicle: must be one of"),
+    (HEAD + '[axes]\nseed = [1]\n[[cases]]\nseed = 2\n', 6, "cases: [[cases]] given"),
+    (CASES_HEAD + "[axes]\nseed = [1]\n", 5, "axes: [axes] given"),
+    (CASES_HEAD + "[[cases]]\nseed = 1\n[[cases]]\nseed = 2\n[[cases]]\nseed = 1\n", 10,
+     "cases[2].seed: the same run as cases[0]"),
+    (CASES_HEAD + "[[cases]]\nseed = 1\n[[cases]]\nnoise = 2\n", 8, "cases[1].noise: unknown axis"),
+    (CASES_HEAD, 3, "campaign.combine: 'cases' needs at least one"),
+    (HEAD.replace('name = "t"', 'name = "t"\ncombine = "zip"') + "[axes]\nseed = [1]\n", 3,
+     "campaign.combine: must be 'product' or 'cases'"),
+    (HEAD.replace('name = "t"', 'name = "t"\nrun_timeout_s = 0') + "[axes]\nseed = [1]\n", 3,
+     "campaign.run_timeout_s: must be in"),
+    (HEAD.replace('name = "t"', 'name = "t"\npackage = [1.0]') + "[axes]\nseed = [1]\n", 3,
+     "campaign.package: must be [east_m, north_m]"),
+    (HEAD.replace('name = "t"', 'name = "t"\nflight = "fake"') + "[axes]\nseed = [1]\n", 3,
+     "campaign.flight: must be 'sitl' or 'synthetic'"),
+    (HEAD.replace("delivery.waypoints", "nowhere.waypoints") + "[axes]\nseed = [1]\n", 3,
+     "campaign.mission: no such file"),
+    ('[campaign]\nname = "t"\n[axes]\nseed = [1]\n', 1, "campaign: mission is missing"),
+]
+
+
+@pytest.mark.parametrize(("text", "line", "message"), ERRORS, ids=[m.split(":")[0] + str(i)
+                                                                   for i, (_, _, m) in enumerate(ERRORS)])
+def test_every_spec_error_names_the_key_and_line(tmp_path: Path, text: str, line: int, message: str) -> None:
+    p = _spec(tmp_path, text)
+    with pytest.raises(SpecError) as info:
+        load_spec(p)
+    assert f"{p}:{line}: {message}" in str(info.value)
+
+
+def test_bad_toml_and_missing_file_are_spec_errors(tmp_path: Path) -> None:
+    with pytest.raises(SpecError, match="not valid TOML"):
+        load_spec(_spec(tmp_path, "[campaign\n"))
+    with pytest.raises(SpecError, match="cannot read"):
+        load_spec(tmp_path / "absent.toml")
+
+
+def test_a_bad_mission_file_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.waypoints"
+    bad.write_text("QGC WPL 110\n0\t1\t0\t16\tx\n")
+    with pytest.raises(SpecError, match=r"spec.toml:3: campaign.mission: bad mission file"):
+        load_spec(_spec(tmp_path, HEAD.replace(str(MISSIONS / "delivery.waypoints"), str(bad))
+                        + "[axes]\nseed = [1]\n"))
+
+
+def test_wind_from_the_north_blows_south() -> None:
+    e, n, u = wind_enu(4.0, 0.0)
+    assert (round(e, 9), n, u) == (0.0, -4.0, 0.0)
+    e, n, _ = wind_enu(2.0, 90.0)  # from the east: toward the west
+    assert (e, round(n, 9)) == (-2.0, 0.0)
+
+
+def test_tracking_per_axis_measures_the_offset_from_the_nearest_leg() -> None:
+    legs = [(0.0, 0.0, -5.0), (10.0, 0.0, -5.0), (10.0, 10.0, -5.0)]
+    rng = np.random.default_rng(3)
+    along = rng.uniform(1.0, 9.0, 200)
+    # Samples on the first leg, 0.3 m east of it and 0.1 m low: the nearest point is straight across.
+    pos = np.column_stack([along, np.full(200, 0.3), np.full(200, -4.9)])
+    t = tracking_per_axis(pos, legs)
+    assert t["rms_n_m"] == pytest.approx(0.0, abs=1e-9)
+    assert t["rms_e_m"] == pytest.approx(0.3, abs=1e-5)
+    assert t["rms_d_m"] == pytest.approx(0.1, abs=1e-5)
+    assert t["peak_3d_m"] == pytest.approx(math.hypot(0.3, 0.1), abs=1e-5)
+    # A sample past the corner is nearest the second leg, not the first one's extension.
+    t2 = tracking_per_axis(np.array([[10.5, 5.0, -5.0]]), legs)
+    assert (t2["peak_n_m"], t2["peak_e_m"]) == (pytest.approx(0.5), pytest.approx(0.0))
+    assert math.isnan(tracking_per_axis(np.zeros((0, 3)), legs)["rms_3d_m"])
+    assert json.dumps(t)  # plain floats, for the database
