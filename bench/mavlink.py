@@ -264,7 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     per_item_ticks = up_700 / int(big) / TICK_S
     res["targets"] = {
         f"upload {big} items at 1x <= {TARGET_700_S} s": {"figure": up_700, "met": up_700 <= TARGET_700_S},
-        "upload per item <= 1 tick at 1x": {"figure_ticks": round(per_item_ticks, 2), "met": per_item_ticks <= 1.0},
+        # The whole transfer over the items: one MISSION_COUNT / first-request exchange and the final ACK ride on it.
+        "upload per item <= 1 tick at 1x": {"figure_ticks": round(per_item_ticks, 3), "met": per_item_ticks <= 1.0},
         "RTF loss with the link streaming <= 10 %": {"figure": res["rtf_loss"], "met": res["rtf_loss"] <= 0.10},
     }
     res["load_average"] = [round(v, 2) for v in os.getloadavg()]

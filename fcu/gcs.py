@@ -61,7 +61,7 @@ class GcsServices:
                             sysid=mav_params.sysid_thismav,
                             on_error=lambda text: vehicle.send_statustext(text, MAV.MAV_SEVERITY_ERROR),
                             connected=hal.link_connected)
-        self._live: list = []  # channels someone may listen on, refreshed at 50 Hz
+        self._live = self.link.live_channels()  # channels someone may be on, refreshed at 50 Hz
         self._force_streams = False
         text = self._statustext
         self.params = ParamProtocol(vehicle.params, hal.now_us, text,
@@ -85,8 +85,9 @@ class GcsServices:
 
     # ---------------------------------------------------------------- scheduler rows
     def receive(self) -> None:
-        """gcs_receive: parse and handle every byte that arrived on every link."""
-        self.link.service()
+        """gcs_receive: parse and handle every byte that arrived on the live links (connected or heard
+        from; the list is refreshed at 50 Hz, so a new peer is served within 20 ms)."""
+        self.link.service(self._live)
 
     def send(self) -> None:
         """gcs_send (400 Hz): the parameter list in progress, STATUSTEXT, and the streams that are due."""

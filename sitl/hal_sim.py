@@ -155,8 +155,9 @@ class SimHal:
             self.tx_dropped[channel] += len(data)
 
     def link_feed(self, channel: int, data: bytes) -> None:
-        """Bytes from the GCS side of ``channel`` (the transport calls this)."""
+        """Bytes from the GCS side of ``channel`` (the transport calls this); someone is there."""
         self.rx[channel] += data
+        self.connected[channel] = True
 
     def link_take(self, channel: int) -> bytes:
         """Everything the FCU has written to ``channel`` since the last call (for the transport)."""

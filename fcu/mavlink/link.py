@@ -147,11 +147,13 @@ class GcsLink:
         now = self._now_us()
         return [ch for ch in self.channels if ch.active(now)]
 
-    def service(self) -> int:
-        """Read and dispatch everything the HAL has for every channel; returns messages handled."""
+    def service(self, channels: list[Channel] | None = None) -> int:
+        """Read and dispatch everything the HAL has for ``channels`` (default: every channel); returns
+        messages handled."""
         handled = 0
-        for ch in self.channels:
-            data = self._read(ch.index, RX_CHUNK_BYTES)
+        read = self._read
+        for ch in self.channels if channels is None else channels:
+            data = read(ch.index, RX_CHUNK_BYTES)
             if data:
                 handled += self._receive(ch, data)
         return handled
