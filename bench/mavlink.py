@@ -24,7 +24,6 @@ import contextlib
 import os
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +35,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil speaks MAVLink 2 
 from pymavlink import mavutil
 
 from bench.common import machine_note, print_json, update_doc_section
+from gcs_tools.delivery import DeliveryOptions, free_port, vehicle_process
 
 MAV = mavutil.mavlink
 HOME = (47.3977240337, 8.5455674582)
@@ -44,30 +44,12 @@ TARGET_700_S = 2.0
 TARGET_RTF_LOSS = 0.10
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def _vehicle(speedup: float, tcp_port: int, udp_port: int, storage: str):
     """``quadarm sitl`` as its own process (rigid vehicle), stopped with SIGTERM at the end."""
-    cmd = [sys.executable, "-m", "gcs_tools.cli", "sitl", "--speedup", f"{speedup:g}", "--vehicle", "rigid",
-           "--tcp", f"127.0.0.1:{tcp_port}", "--udp-out", f"127.0.0.1:{udp_port}", "--storage", storage]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            cwd=Path(__file__).resolve().parent.parent)
-    try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if "quadarm sitl" not in line:
-            raise RuntimeError(f"quadarm sitl did not start: {line!r}")
-        yield proc
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    opts = DeliveryOptions(vehicle="rigid", speedup=speedup)
+    with vehicle_process(opts, "none", Path(storage) / "record", Path(storage) / "params", tcp_port, udp_port) as p:
+        yield p
 
 
 def _connect(transport: str, tcp_port: int, udp_port: int):
@@ -144,7 +126,7 @@ def transfer_times(sizes: list[int]) -> dict:
     out: dict = {}
     for speedup, key in ((1.0, ""), (0.0, "_fast")):
         for transport in ("tcp", "udp"):
-            tcp_port, udp_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+            tcp_port, udp_port = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
             with tempfile.TemporaryDirectory() as storage, _vehicle(speedup, tcp_port, udp_port, storage):
                 m = _connect(transport, tcp_port, udp_port)
                 try:
@@ -162,7 +144,7 @@ def transfer_times(sizes: list[int]) -> dict:
 
 def stream_rates(seconds: float = 8.0) -> dict:
     """Achieved rates (per simulated second) against requested, at 1× over TCP."""
-    tcp_port, udp_port = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+    tcp_port, udp_port = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
     res: dict = {}
     with tempfile.TemporaryDirectory() as storage, _vehicle(1.0, tcp_port, udp_port, storage):
         m = _connect("tcp", tcp_port, udp_port)

@@ -202,7 +202,6 @@ class Copter:
         self.torque_ff_frd_nm: Vec3 = (0.0, 0.0, 0.0)
         self.battery: BatterySample | None = None
         self.nonfinite_outputs = 0
-        self.servo_out: dict[int, int] = {}  # DO_SET_SERVO outputs (channel -> µs)
         self.reboots = 0
         self._pos_us: int | None = None
         self.arm_replies: list[tuple[object, ArmResult]] = []
@@ -566,9 +565,9 @@ class Copter:
             self.params.save(self.hal)
 
     # ---------------------------------------------------------------- commands
-    def prearm_check(self) -> tuple[bool, str]:
-        """The arming checks now: (ok, reason)."""
-        h = self.estimator.health()
+    def prearm_check(self, health: EstimatorHealth | None = None) -> tuple[bool, str]:
+        """The arming checks now: (ok, reason). ``health``: the estimator's, if the caller has it already."""
+        h = self.estimator.health() if health is None else health
         manip_ok, manip_reason = self.payload.interlock("PreArm")
         mode = self.modes.current
         return arming_checks(ArmingInputs(h.arm_ready, h.reason, self.est.valid, self.mot.pwm_min, self.mot.pwm_max,
@@ -734,7 +733,6 @@ class Copter:
         if not 500 <= pwm_us <= 2500:
             return f"servo PWM {pwm_us} must be 500..2500 us"
         self._write_servos({channel: pwm_us})
-        self.servo_out[channel] = pwm_us
         return ""
 
     def set_home_at(self, pos_ned_m: Vec3 | None) -> None:

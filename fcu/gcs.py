@@ -179,17 +179,18 @@ class GcsServices:
             system = MAV.MAV_STATE_ACTIVE
         else:
             system = MAV.MAV_STATE_STANDBY
-        ok, reason = v.prearm_check()
+        ekf = v.estimator.health()  # computed once: the pre-arm checks and EKF_STATUS_REPORT both read it
+        ok, reason = v.prearm_check(ekf)
         manip = v.payload.manip_out
         runner = v.auto.runner
         mission_state = int(runner.mission_state)
-        servos = tuple(sorted({**v.hal_servo_outputs(), **v.servo_out}.items()))
+        servos = tuple(sorted(v.hal_servo_outputs().items()))  # every non-motor output, DO_SET_SERVO's included
         health = self._sensor_health(now)
         self._status = VehicleStatus(
             t_us=now, mode=mode.number, armed=v.armed, flying=flying, landed_state=landed, system_status=system,
             valid=est.valid, pos_ned_m=est.pos_ned_m, vel_ned_m_s=est.vel_ned_m_s, att_q=est.att_q,
             rate_frd_rad_s=est.rate_frd_rad_s, origin=v.origin(), home_ned_m=v.home_ned_m,
-            home_yaw_rad=v.home_yaw_rad, gnss=v.ahrs.gnss, battery=v.battery, ekf=v.estimator.health(),
+            home_yaw_rad=v.home_yaw_rad, gnss=v.ahrs.gnss, battery=v.battery, ekf=ekf,
             throttle_frac=sum(v.motors.throttle) / 4.0, motor_pwm_us=v.motors.pwm, servo_pwm_us=servos,
             prearm_ok=ok, prearm_reason=reason, mission_seq=runner.current_seq,
             mission_total=runner.total if mission_state != int(MissionState.NO_MISSION) else 0,

@@ -64,14 +64,14 @@ class DeliveryOptions:
     gui: bool = False
 
 
-def _free_port(kind: int) -> int:
+def free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
 @contextlib.contextmanager
-def _vehicle_process(opts: DeliveryOptions, package: str, record: Path, storage: Path, tcp: int, udp: int):
+def vehicle_process(opts: DeliveryOptions, package: str, record: Path, storage: Path, tcp: int, udp: int):
     cmd = [sys.executable, "-m", "gcs_tools.cli", "sitl", "--speedup", f"{opts.speedup:g}", "--vehicle",
            opts.vehicle, "--package", package, "--record", str(record), "--storage", str(storage),
            "--tcp", f"127.0.0.1:{tcp}", "--udp-out", f"127.0.0.1:{udp}", "--seed", str(opts.seed)]
@@ -137,11 +137,11 @@ def run(opts: DeliveryOptions, progress: Callable[[str], None]) -> tuple[dict, i
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="quadarm-delivery-") as tmp:
         record = Path(tmp) / "record"
-        tcp, udp = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+        tcp, udp = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
         tlog = out / "flight.tlog"
         flight_error = None
         report = None
-        with _vehicle_process(opts, package, record, Path(tmp) / "storage", tcp, udp) as proc:
+        with vehicle_process(opts, package, record, Path(tmp) / "storage", tcp, udp) as proc:
             progress(f"vehicle up (pid {proc.pid}), TCP 127.0.0.1:{tcp}; flying {opts.mission.name}")
             vehicle = Vehicle.connect(f"tcp:127.0.0.1:{tcp}", timeout_s=20.0, tlog=tlog)
             try:

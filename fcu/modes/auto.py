@@ -126,7 +126,8 @@ class AutoMode:
         self.engine = GuidedMode(wpnav)
         self.descent = Descent(land)
         self.rtl = RtlMode(rtl, wpnav, land)
-        self.runner = MissionRunner(items, self._start, self._verify, self._complete, services.mission_statustext,
+        # At the end the vehicle holds (the engine keeps its last target); the runner reports COMPLETE itself.
+        self.runner = MissionRunner(items, self._start, self._verify, lambda: None, services.mission_statustext,
                                     restart_on_resume=bool(params.restart))
         self.ctx: ModeContext | None = None
         self._stage: _Stage | None = None
@@ -137,8 +138,6 @@ class AutoMode:
         self._yaw_target: tuple[float, float] | None = None  # CONDITION_YAW: heading (rad), rate (rad/s)
         self._yaw_reached = False
         self._last_us: int | None = None
-        self.complete = False
-        self.active = False
 
     # ---------------------------------------------------------------- protocol
     @property
@@ -169,15 +168,13 @@ class AutoMode:
         self._ref = self.engine.reference
         self._stage = None
         self._do_stage = None
-        self.complete = False
         self.runner.restart_on_resume = bool(self.p.restart)
-        self.active = self.runner.resume()
+        self.runner.resume()
 
     def exit(self, ctx: ModeContext) -> None:
         self.runner.stop()
         self.engine.exit(ctx)
         self._stage = None
-        self.active = False
 
     def pause(self, pause: bool) -> None:
         """DO_PAUSE_CONTINUE: hold where the vehicle is (the mission waits), or go on."""
@@ -194,8 +191,6 @@ class AutoMode:
         ok = self.runner.start()
         if ok and first_seq is not None and first_seq > 1:
             ok = self.runner.set_current(first_seq)
-        self.complete = False
-        self.active = ok
         return ok
 
     def update(self, ctx: ModeContext) -> TrajectorySetpoint:
@@ -275,9 +270,6 @@ class AutoMode:
         assert ctx is not None
         p = ctx.est.pos_ned_m
         return math.dist(p, target) <= max(self.p.wp_radius * 0.01, 0.05)
-
-    def _complete(self) -> None:
-        self.complete = True  # the runner has said "Mission: complete" already
 
     # ---------------------------------------------------------------- start / verify
     def _start(self, item: MissionItem) -> bool:

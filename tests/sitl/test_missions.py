@@ -14,7 +14,7 @@ import pytest
 
 from fcu.geo import GeoPoint, geo_to_ned
 from gcs_tools.cli import main
-from gcs_tools.delivery import DeliveryOptions, _vehicle_process
+from gcs_tools.delivery import DeliveryOptions, free_port, vehicle_process
 from gcs_tools.mission import load_plan
 
 pytestmark = pytest.mark.sitl
@@ -22,17 +22,12 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 HOME = GeoPoint(47.3977240337, 8.5455674582, 488.0)
 
 
-def _port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 def fly(tmp_path: Path, mission: str, vehicle: str, package: str) -> tuple[int, dict, list[dict]]:
     """Fly ``mission`` with ``quadarm fly``; (exit code, sim.json, truth rows)."""
-    record, tcp = tmp_path / "record", _port(socket.SOCK_STREAM)
+    record, tcp = tmp_path / "record", free_port(socket.SOCK_STREAM)
     opts = DeliveryOptions(vehicle=vehicle)
-    with _vehicle_process(opts, package, record, tmp_path / "storage", tcp, _port(socket.SOCK_DGRAM)):
+    with vehicle_process(opts, package, record, tmp_path / "storage", tcp, free_port(socket.SOCK_DGRAM)):
         code = main(["fly", str(MISSIONS / mission), "--connect", f"tcp:127.0.0.1:{tcp}", "--flight-time", "200"])
     with (record / "truth.csv").open() as f:
         rows = list(csv.DictReader(f))
