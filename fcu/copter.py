@@ -152,6 +152,9 @@ class Copter:
         self.grip_params = reg.add_group(GripperParams(), "Gripper (GRIP)")
         groups = [reg.add_group(group, title) for title, group in mavlink_param_groups(hal.link_channels())]
         self.mav_params, self.stream_rates = groups[0], groups[1:]
+        board_groups = getattr(hal, "param_groups", None)
+        for title, group in (board_groups() if board_groups is not None else ()):
+            reg.add_group(group, title)
         self.rc_receiver = None
         self._manual = self._no_manual  # the pilot modes' attitude law, set by fcu.modes.extra
         self._extra_modes = self._add_optional_groups(reg)

@@ -98,6 +98,13 @@ class Hal(Protocol):
 
     def truth_state(self) -> VehicleState | None: ...
 
+    def param_groups(self) -> Sequence[tuple[str, object]]:
+        """(title, group) pairs of the board's own parameters, registered with the vehicle's (the
+        simulator's ``SIM_*``, as ArduPilot's SITL lists them; a board may have none). Each group
+        is a dataclass of :func:`fcu.params.param` fields that the board reads; the vehicle's
+        registry is the only writer, so they are set, saved and loaded like any other."""
+        ...
+
 
 class MemoryStorage:
     """A dictionary-backed storage, for tests and for boards without a file system."""
@@ -178,6 +185,9 @@ class NullHal(MemoryStorage):
 
     def gnss_origin(self) -> GeoPoint | None:
         return self.origin
+
+    def param_groups(self) -> tuple[()]:
+        return ()
 
     def truth_state(self) -> None:
         return None

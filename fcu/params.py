@@ -43,6 +43,7 @@ class ParamMeta:
     description: str
     integer: bool = False
     values: tuple[tuple[int, str], ...] = ()
+    aliases: tuple[str, ...] = ()  # older spellings that read and write this parameter (not listed by index)
 
     def check(self, value: float) -> float:
         """Return ``value`` coerced to the parameter's type, or raise :class:`ParamError`."""
@@ -76,9 +77,10 @@ def param(
     *,
     integer: bool = False,
     values: tuple[tuple[int, str], ...] = (),
+    aliases: tuple[str, ...] = (),
 ) -> Any:
     """A dataclass field that is a parameter (see :class:`ParamMeta`)."""
-    meta = ParamMeta(name, default, units, lo, hi, description, integer, values)
+    meta = ParamMeta(name, default, units, lo, hi, description, integer, values, aliases)
     return field(default=int(default) if integer else float(default), metadata={"param": meta})
 
 
@@ -109,6 +111,7 @@ class ParamRegistry:
 
     def __init__(self) -> None:
         self._entries: dict[str, _Entry] = {}
+        self._aliases: dict[str, str] = {}  # alias -> parameter name
         self._order: list[str] = []
         self._listeners: list[Callable[[str, float], None]] = []
 
@@ -118,13 +121,31 @@ class ParamRegistry:
         for attr, meta in group_params(type(group)):
             if len(meta.name) > MAX_NAME_LEN:
                 raise ValueError(f"parameter name {meta.name!r} is longer than {MAX_NAME_LEN} characters")
-            if meta.name in self._entries:
+            if meta.name in self._entries or meta.name in self._aliases:
                 raise ValueError(f"parameter name {meta.name!r} registered twice")
             if not meta.min <= meta.default <= meta.max:
                 raise ValueError(f"default of {meta.name} is outside its range")
-            self._entries[meta.name] = _Entry(meta, group, attr, title)
+            e = _Entry(meta, group, attr, title)
+            self._entries[meta.name] = e
             self._order.append(meta.name)
+            for alias in meta.aliases:
+                if len(alias) > MAX_NAME_LEN or alias in self._entries or alias in self._aliases:
+                    raise ValueError(f"alias {alias!r} of {meta.name} is too long or already a name")
+                self._aliases[alias] = meta.name
         return group
+
+    def _entry(self, name: str) -> _Entry:
+        e = self._entries.get(name)
+        if e is None:
+            canonical = self._aliases.get(name)
+            if canonical is None:
+                raise ParamError(name, "no such parameter")
+            e = self._entries[canonical]
+        return e
+
+    def canonical(self, name: str) -> str:
+        """The parameter's own name for ``name`` (itself, or what an older spelling stands for)."""
+        return self._entry(name).meta.name
 
     def subscribe(self, listener: Callable[[str, float], None]) -> None:
         """Call ``listener(name, value)`` after every successful set."""
@@ -132,7 +153,7 @@ class ParamRegistry:
 
     # -- access ---------------------------------------------------------------------
     def __contains__(self, name: object) -> bool:
-        return name in self._entries
+        return name in self._entries or name in self._aliases
 
     def __len__(self) -> int:
         return len(self._order)
@@ -142,14 +163,10 @@ class ParamRegistry:
         return list(self._order)
 
     def meta(self, name: str) -> ParamMeta:
-        try:
-            return self._entries[name].meta
-        except KeyError:
-            raise ParamError(name, "no such parameter") from None
+        return self._entry(name).meta
 
     def index(self, name: str) -> int:
-        self.meta(name)
-        return self._order.index(name)
+        return self._order.index(self._entry(name).meta.name)
 
     def name_at(self, index: int) -> str:
         if not 0 <= index < len(self._order):
@@ -157,22 +174,16 @@ class ParamRegistry:
         return self._order[index]
 
     def get(self, name: str) -> float:
-        try:
-            e = self._entries[name]
-        except KeyError:
-            raise ParamError(name, "no such parameter") from None
+        e = self._entry(name)
         return getattr(e.group, e.attr)
 
     def set(self, name: str, value: float) -> float:
         """Set a parameter after checking it; returns the stored value or raises ParamError."""
-        try:
-            e = self._entries[name]
-        except KeyError:
-            raise ParamError(name, "no such parameter") from None
+        e = self._entry(name)
         v = e.meta.check(value)
         setattr(e.group, e.attr, v)
         for listener in self._listeners:
-            listener(name, v)
+            listener(e.meta.name, v)
         return v
 
     def items(self) -> Iterable[tuple[str, float]]:
@@ -251,6 +262,8 @@ class ParamRegistry:
             desc = m.description
             if m.values:
                 desc += " Values: " + ", ".join(f"{v} = {label}" for v, label in m.values) + "."
+            if m.aliases:
+                desc += " Also answers to " + ", ".join(f"`{a}`" for a in m.aliases) + "."
             out.append(f"| `{m.name}` | {default} | {m.min:g} … {m.max:g} | {m.units} | {desc} |")
             nxt = self._order.index(name) + 1
             if nxt == len(self._order) or self._entries[self._order[nxt]].group_title != current:

@@ -17,23 +17,31 @@ and the campaign goes on.
 Axes (all real parameters of the simulator or the FCU; see :data:`AXES`):
 
 ======================  ==========================================================================
-``seed``                the simulation seed (sensor noise, arm): int
+``seed``                the simulation seed (sensor noise, turbulence, arm): int
 ``estimator``           ``"eskf"`` (AHRS_EKF_TYPE 3) or ``"truth"`` (10)
 ``gnss``                GNSS receiver profile: ``"rtk"`` or ``"standard"``
-``wind_speed_m_s``      steady wind speed, m/s (PhysicsConfig.wind_enu_m_s)
-``wind_from_deg``       where the wind blows from, deg clockwise from north
+``wind_speed_m_s``      steady wind speed, m/s (SIM_WIND_SPD)
+``wind_from_deg``       where the wind blows from, deg clockwise from north (SIM_WIND_DIR)
+``turbulence_m_s``      Dryden turbulence, σ of its horizontal components, m/s (SIM_WIND_TURB)
+``noise_scale``         every sensor noise and drift figure of the profile multiplied by this (0: ideal sensors)
 ``mass_err``            relative error of the FCU's VEH_MASS (0.1: the model is 10 % heavy); truth unchanged
 ``inertia_err``         relative error of the FCU's VEH_IXX, VEH_IYY, VEH_IZZ; truth unchanged
 ``vehicle``             ``"arm"`` (articulated arm, package per ``package``) or ``"rigid"`` (rigid block)
+``faults``              timed fault events, times in s from the mission's start (AUTO): a table
+                        ``{name = "...", events = [...]}`` or a bare list of events; an event is
+                        ``{t_s = 20, param = "SIM_ENGINE_MUL", value = 0.8}`` (any parameter, SIM_*
+                        fault injection included) or ``{t_s = 30, gust_m_s = 6, gust_s = 4,
+                        gust_from_deg = 90}`` (a 1-cos gust)
 ======================  ==========================================================================
 
-Not yet axes (no such simulator feature exists today): turbulence, sensor-noise scale, timed fault
-events, alternative controllers. A spec naming them is refused with that reason.
+Not yet an axis: alternative controllers (only the PID cascade exists). A spec naming one is
+refused with that reason.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import json
 import math
@@ -82,25 +90,91 @@ def _seed(v: Any) -> str | None:
     return None if 0 <= v < 2**31 else f"must be in [0, 2**31), got {v}"
 
 
+_GUST_KEYS = {"t_s", "gust_m_s", "gust_s", "gust_from_deg"}
+_SET_KEYS = {"t_s", "param", "value"}
+
+
+@functools.cache
+def _vehicle_params() -> Any:
+    """The parameter registry a SITL vehicle has (the FCU's and the simulator's), at defaults; no simulator runs."""
+    from gcs_tools.paramdoc import registry
+
+    return registry()
+
+
+def _event_error(ev: Any) -> str | None:
+    if not isinstance(ev, dict):
+        return f"an event must be a table, got {ev!r}"
+    keys = set(ev)
+    if keys not in (_SET_KEYS, _GUST_KEYS):
+        return (f"an event has the keys {sorted(_SET_KEYS)} or {sorted(_GUST_KEYS)}, got {sorted(keys)}")
+    for k, v in ev.items():
+        if k != "param" and (isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)):
+            return f"{k} must be a finite number, got {v!r}"
+    if ev["t_s"] < 0:
+        return f"t_s must be >= 0, got {ev['t_s']}"
+    if "gust_s" in ev:
+        if ev["gust_s"] <= 0 or not 0 <= ev["gust_m_s"] <= 50:
+            return f"a gust needs gust_s > 0 and gust_m_s in [0, 50], got {ev['gust_s']}, {ev['gust_m_s']}"
+        return None
+    if not isinstance(ev["param"], str):
+        return f"param must be a parameter name, got {ev['param']!r}"
+    from fcu.params import ParamError
+
+    reg = _vehicle_params()
+    try:
+        reg.meta(ev["param"]).check(ev["value"])
+    except ParamError as err:
+        return str(err)
+    return None
+
+
+def _faults(v: Any) -> str | None:
+    events = v.get("events") if isinstance(v, dict) else v
+    if isinstance(v, dict) and (set(v) != {"name", "events"} or not isinstance(v["name"], str) or not v["name"]):
+        return f"a named fault set is {{name = \"...\", events = [...]}}, got {v!r}"
+    if not isinstance(events, list):
+        return f"must be a list of events or {{name, events}}, got {v!r}"
+    for ev in events:
+        err = _event_error(ev)
+        if err:
+            return err
+    return None
+
+
 AXES: dict[str, _Check] = {
     "seed": _seed,
     "estimator": _choice("eskf", "truth"),
     "gnss": _choice("rtk", "standard"),
     "wind_speed_m_s": _number(0.0, 20.0),
     "wind_from_deg": _number(-360.0, 360.0),
+    "turbulence_m_s": _number(0.0, 10.0),
+    "noise_scale": _number(0.0, 10.0),
     "mass_err": _number(-0.5, 1.0),
     "inertia_err": _number(-0.5, 1.0),
     "vehicle": _choice("arm", "rigid"),
+    "faults": _faults,
 }
 AXIS_DEFAULTS: dict[str, Any] = {"seed": 1, "estimator": "eskf", "gnss": "rtk", "wind_speed_m_s": 0.0,
-                                 "wind_from_deg": 0.0, "mass_err": 0.0, "inertia_err": 0.0, "vehicle": "arm"}
-FLOAT_AXES = frozenset({"wind_speed_m_s", "wind_from_deg", "mass_err", "inertia_err"})
+                                 "wind_from_deg": 0.0, "turbulence_m_s": 0.0, "noise_scale": 1.0, "mass_err": 0.0,
+                                 "inertia_err": 0.0, "vehicle": "arm", "faults": []}
+FLOAT_AXES = frozenset({"wind_speed_m_s", "wind_from_deg", "turbulence_m_s", "noise_scale", "mass_err",
+                        "inertia_err"})
 NOT_YET_AXES = {
-    "turbulence": "the simulator has steady wind only (sitl/physics.py PhysicsConfig.wind_enu_m_s)",
-    "noise_scale": "the sensor models have no noise-scale setting yet",
-    "faults": "there is no timed fault injection in the SITL yet",
     "controller": "only one controller (the PID cascade) exists",
 }
+
+
+def fault_label(v: Any) -> str:
+    """How a ``faults`` value shows in the database and the report: its name, "none", or its events as JSON."""
+    if isinstance(v, dict):
+        return str(v["name"])
+    return "none" if not v else json.dumps(v, sort_keys=True)
+
+
+def fault_events(v: Any) -> list[dict[str, Any]]:
+    """The events of a ``faults`` value (a bare list or a named table)."""
+    return list(v["events"] if isinstance(v, dict) else v)
 CAMPAIGN_KEYS = {"name", "mission", "package", "combine", "flight_time_s", "run_timeout_s", "flight"}
 TOP_KEYS = {"campaign", "base", "axes", "cases"}
 
@@ -286,12 +360,6 @@ def load_spec(path: str | Path) -> Spec:
 # ---------------------------------------------------------------------------------------------- one run
 
 
-def wind_enu(speed_m_s: float, from_deg: float) -> tuple[float, float, float]:
-    """Wind velocity (ENU, m/s) of a wind of ``speed_m_s`` blowing from ``from_deg`` (clockwise from north)."""
-    a = math.radians(from_deg)
-    return (-speed_m_s * math.sin(a), -speed_m_s * math.cos(a), 0.0)
-
-
 def tracking_per_axis(pos_ned_m: np.ndarray, legs: list[tuple[float, float, float]]) -> dict[str, float]:
     """RMS and peak distance (m) of the true path from the nearest point of the mission legs, per NED axis and 3-D.
 
@@ -329,9 +397,11 @@ def sitl_flight(values: dict[str, Any], mission: str, package: Any, flight_time_
     from gcs_tools import flightreport
     from gcs_tools.mission import load_plan
     from sitl.arm_sim import HELD_PACKAGE, PackageConfig
+    from sitl.faults import FaultEvent
     from sitl.physics import PhysicsConfig
     from sitl.runner import SimConfig, Simulation
     from sitl.scenarios import configure_estimator
+    from sitl.sensors import scale_noise
     from sitl.server import sitl_defaults
 
     arm = values["vehicle"] == "arm"
@@ -341,13 +411,17 @@ def sitl_flight(values: dict[str, Any], mission: str, package: Any, flight_time_
     elif arm and isinstance(package, list | tuple):
         pkg = PackageConfig.on_ground(float(package[0]), float(package[1]))
     gnss = values["gnss"]
-    physics = PhysicsConfig(payload=True, arm=arm, wind_enu_m_s=wind_enu(values["wind_speed_m_s"],
-                                                                         values["wind_from_deg"]))
+    physics = PhysicsConfig(payload=True, arm=arm)
     sim = Simulation(SimConfig(physics=physics, package=pkg, gnss_profile=gnss, seed=int(values["seed"])),
                      copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, gnss)))
     c = sim.fcu
     configure_estimator(sim, values["estimator"], gnss)
+    if sim.suite is not None and values["noise_scale"] != 1.0:
+        scale_noise(sim.suite.config, values["noise_scale"])
     p = c.params
+    p.set("SIM_WIND_SPD", values["wind_speed_m_s"])
+    p.set("SIM_WIND_DIR", values["wind_from_deg"])
+    p.set("SIM_WIND_TURB", values["turbulence_m_s"])
     if values["mass_err"]:
         p.set("VEH_MASS", p.get("VEH_MASS") * (1.0 + values["mass_err"]))
     if values["inertia_err"]:
@@ -360,6 +434,10 @@ def sitl_flight(values: dict[str, Any], mission: str, package: Any, flight_time_
     home = tuple(sim.physics.truth().pos_ned_m)
     c.arm()
     c.set_mode(AUTO_MODE)
+    t0 = sim.t_us * 1e-6
+    sim.add_faults([FaultEvent(t0 + ev["t_s"], "gust", (ev["gust_m_s"], ev["gust_s"], ev["gust_from_deg"]))
+                    if "gust_s" in ev else FaultEvent(t0 + ev["t_s"], ev["param"], float(ev["value"]))
+                    for ev in fault_events(values["faults"])])
     track: list[tuple[float, float, float]] = []
 
     def done() -> bool:
@@ -469,6 +547,8 @@ class ResultsDb:
         """Insert one run's row and commit at once (an interrupted campaign keeps every finished run)."""
         cols = ["key", *AXES, "status", "error", "wall_s", *METRICS, "finished_at"]
         data = {**values, **row, "finished_at": time.time()}
+        if "faults" in data:
+            data["faults"] = fault_label(data["faults"])
         vals = [data.get(c) for c in cols]
         vals = [int(v) if isinstance(v, bool) else v for v in vals]
         self.conn.execute(f"INSERT INTO runs ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})", vals)
@@ -499,66 +579,120 @@ def failed_row(task: RunTask, error: str, wall_s: float) -> dict[str, Any]:
     return {"key": task.key, "status": "failed", "error": error, "wall_s": round(wall_s, 3)}
 
 
-def run_local(tasks: list[RunTask], workers: int, timeout_s: float) -> Iterator[dict[str, Any]]:
-    """Run each task in its own fresh process, ``workers`` at a time; yields rows as runs finish.
+_PRELOAD = ["numpy", "pybullet", "fcu.copter", "sitl.runner", "gcs_tools.campaign"]
 
-    A process is started per run (forkserver, with the simulator preloaded so a start costs
-    little), so every flight has its own PyBullet client. A run over ``timeout_s`` of wall time is
-    killed; a process that dies without a result is recorded failed with its exit code.
+
+def _fork_context() -> Any:
+    """The multiprocessing context every run's process comes from: a fork server with the simulator preloaded.
+
+    The fork server is one clean, single-threaded process per parent, started on first use, that
+    has imported numpy, PyBullet, the FCU and the SITL; each run is forked from it, so a run gets a
+    fresh process (its own PyBullet client, nothing left from another run) in milliseconds instead
+    of the seconds an interpreter start and the imports cost. Numeric libraries get one thread per
+    run (as Ray gives its workers), or their pools would contend for the cores other runs use; a
+    value the user set wins. The fork server reads the environment when it starts.
     """
-    # One core per run, as Ray does for its workers: the numeric libraries' thread pools would
-    # otherwise contend for the cores the other runs use. The fork server reads the environment
-    # when it starts (once per process); a value the user set wins.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["numpy", "pybullet", "fcu.copter", "sitl.runner", "gcs_tools.campaign"])
+    ctx.set_forkserver_preload(_PRELOAD)
+    return ctx
+
+
+class IsolatedRun:
+    """One task flying in a fresh process of its own, watched for its row, its death or its time-out."""
+
+    def __init__(self, ctx: Any, task: RunTask) -> None:
+        self.task = task
+        self.recv, send = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_child, args=(task, send), daemon=True)
+        self.proc.start()
+        send.close()
+        self.t0 = time.perf_counter()
+
+    def waitables(self) -> list[Any]:
+        return [self.recv, self.proc.sentinel]
+
+    def poll(self, timeout_s: float) -> dict[str, Any] | None:
+        """The run's row once it has one (a result, or failed: died, or over ``timeout_s`` of wall time); else None."""
+        row = None
+        if self.recv.poll():
+            try:
+                row = self.recv.recv()
+            except EOFError:
+                row = None
+        now = time.perf_counter()
+        if row is None and not self.proc.is_alive():
+            self.proc.join()
+            row = failed_row(self.task, f"the run's process died (exit code {self.proc.exitcode})", now - self.t0)
+        elif row is None and now - self.t0 > timeout_s:
+            self.kill()
+            row = failed_row(self.task, f"timed out after {timeout_s:g} s of wall time", now - self.t0)
+        if row is not None:
+            self.proc.join(5.0)
+            self.recv.close()
+        return row
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.join()
+
+
+def execute_isolated(task: RunTask, timeout_s: float) -> dict[str, Any]:
+    """Fly one task in a fresh process and wait for its row (a failed row when it dies or times out).
+
+    What a Ray task runs: the Ray worker stays warm (its fork server too), each run still gets
+    a process of its own.
+    """
+    run = IsolatedRun(_fork_context(), task)
+    try:
+        while True:
+            multiprocessing.connection.wait(run.waitables(), timeout=0.2)
+            row = run.poll(timeout_s)
+            if row is not None:
+                return row
+    finally:
+        if run.proc.is_alive():
+            run.kill()
+
+
+def run_local(tasks: list[RunTask], workers: int, timeout_s: float) -> Iterator[dict[str, Any]]:
+    """Run each task in its own fresh process, ``workers`` at a time; yields rows as runs finish.
+
+    A run over ``timeout_s`` of wall time is killed; a process that dies without a result is
+    recorded failed with its exit code.
+    """
+    ctx = _fork_context()
     pending = list(reversed(tasks))
-    live: dict[Any, tuple[RunTask, Any, float]] = {}
+    live: list[IsolatedRun] = []
     try:
         while pending or live:
             while pending and len(live) < workers:
-                task = pending.pop()
-                recv, send = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_child, args=(task, send), daemon=True)
-                proc.start()
-                send.close()
-                live[proc] = (task, recv, time.perf_counter())
-            multiprocessing.connection.wait([r for _, r, _ in live.values()] + [p.sentinel for p in live], timeout=0.2)
-            now = time.perf_counter()
-            for proc in list(live):
-                task, recv, t0 = live[proc]
-                row = None
-                if recv.poll():
-                    try:
-                        row = recv.recv()
-                    except EOFError:
-                        row = None
-                if row is None and not proc.is_alive():
-                    proc.join()
-                    row = failed_row(task, f"the run's process died (exit code {proc.exitcode})", now - t0)
-                elif row is None and now - t0 > timeout_s:
-                    proc.kill()
-                    proc.join()
-                    row = failed_row(task, f"timed out after {timeout_s:g} s of wall time", now - t0)
+                live.append(IsolatedRun(ctx, pending.pop()))
+            multiprocessing.connection.wait([w for r in live for w in r.waitables()], timeout=0.2)
+            for run in list(live):
+                row = run.poll(timeout_s)
                 if row is not None:
-                    proc.join(5.0)
-                    recv.close()
-                    del live[proc]
+                    live.remove(run)
                     yield row
     finally:
-        for proc in live:
-            proc.kill()
-            proc.join()
+        for run in live:
+            run.kill()
+
+
+RAY_GRACE_S = 30.0  # wall time beyond the run's own time-out before the driver cancels a Ray task, s
 
 
 def run_ray(tasks: list[RunTask], workers: int | None, timeout_s: float, address: str | None
             ) -> Iterator[dict[str, Any]]:
-    """Run each task as a Ray task (``num_cpus=1``, a fresh worker process per run); yields rows as runs finish.
+    """Run each task as a Ray task (``num_cpus=1``); yields rows as runs finish.
 
     Joins the cluster at ``address``; without it starts a local one with ``workers`` CPUs (all
-    cores when None). A task over ``timeout_s`` is cancelled (its worker killed); a task whose
-    worker dies is recorded failed.
+    cores when None). Each task flies its run in a fresh process of its own
+    (:func:`execute_isolated`), which it kills after ``timeout_s``; Ray's worker is reused
+    from run to run, so its start and imports are paid once per worker, not per run. A task
+    that has not answered ``RAY_GRACE_S`` after that is cancelled; a task whose worker dies is
+    recorded failed.
     """
     try:
         import ray
@@ -566,11 +700,15 @@ def run_ray(tasks: list[RunTask], workers: int | None, timeout_s: float, address
         raise CampaignError("the ray backend needs Ray: pip install -e '.[ray]'") from err
     started = not ray.is_initialized()
     if started:
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=1, max_calls=1, max_retries=0)(execute)
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            raise CampaignError(f"cannot start or join the Ray cluster{f' at {address}' if address else ''}: "
+                                f"{err}") from err
+    remote = ray.remote(num_cpus=1, max_retries=0)(execute_isolated)
     # At most one task in flight per cluster CPU, so a task starts when it is submitted and its
     # time-out can count from submission.
     slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
@@ -580,7 +718,7 @@ def run_ray(tasks: list[RunTask], workers: int | None, timeout_s: float, address
         while pending or refs:
             while pending and len(refs) < slots:
                 task = pending.pop()
-                refs[remote.remote(task)] = (task, time.perf_counter())
+                refs[remote.remote(task, timeout_s)] = (task, time.perf_counter())
             ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.2)
             now = time.perf_counter()
             for ref in ready:
@@ -591,10 +729,11 @@ def run_ray(tasks: list[RunTask], workers: int | None, timeout_s: float, address
                     row = failed_row(task, f"{type(err).__name__}: {str(err)[:500]}", now - t0)
                 yield row
             for ref, (task, t0) in list(refs.items()):
-                if now - t0 > timeout_s:
+                if now - t0 > timeout_s + RAY_GRACE_S:
                     ray.cancel(ref, force=True)
                     refs.pop(ref)
-                    yield failed_row(task, f"timed out after {timeout_s:g} s of wall time", now - t0)
+                    yield failed_row(task, f"timed out after {timeout_s:g} s of wall time (the Ray task did not "
+                                           "answer)", now - t0)
     finally:
         if started:
             ray.shutdown()

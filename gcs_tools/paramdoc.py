@@ -18,8 +18,21 @@ from gcs_tools.files import atomic_write_text
 DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 
 
+class _SitlParamsHal(NullHal):
+    """A board with the SITL's parameter groups (the sensor models, the wind, the faults, the pace), at
+    their defaults, so that the document lists them as a ground station connected to ``quadarm sitl``
+    sees them; no simulator is started."""
+
+    def param_groups(self) -> list[tuple[str, object]]:
+        from sitl.faults import FaultParams, SimControlParams, sim_param_groups
+        from sitl.sensors import SensorConfig
+        from sitl.wind import WindParams
+
+        return sim_param_groups(SensorConfig(), WindParams(), FaultParams(), SimControlParams())
+
+
 def registry() -> ParamRegistry:
-    return Copter(NullHal(n_links=4), load_params=False).params
+    return Copter(_SitlParamsHal(n_links=4), load_params=False).params
 
 
 def render() -> str:

@@ -67,6 +67,10 @@ class SimHal:
         # Nobody is on a channel until the transport (sitl/server.py) or a test says so: the
         # FCU streams telemetry only where someone listens (tests feeding bytes set it).
         self.connected = [False] * LINK_CHANNELS
+        # Fault injection (sitl/faults.py) on the samples' way to the FCU, and the simulator's own
+        # parameter groups (SIM_*), which the vehicle registers with its own: both set by the runner.
+        self.faults = None
+        self.sim_param_groups: list[tuple[str, object]] = []
 
     # clock
     def now_us(self) -> int:
@@ -96,16 +100,26 @@ class SimHal:
             truth = truth._replace(accel_ned_m_s2=((v[0] - v0[0]) * inv, (v[1] - v0[1]) * inv, (v[2] - v0[2]) * inv))
         self._last_imu_us = now
         self._last_imu_vel = v
-        return self.sensors.imu(truth, dt if dt > 0 else 2500)
+        sample = self.sensors.imu(truth, dt if dt > 0 else 2500)
+        return sample if self.faults is None else self.faults.imu(sample)
 
     def read_gnss(self) -> GnssSample | None:
-        return None if self.sensors is None else self.sensors.pop_gnss()
+        if self.sensors is None:
+            return None
+        s = self.sensors.pop_gnss()
+        return s if self.faults is None else self.faults.gnss(s)
 
     def read_baro(self) -> BaroSample | None:
-        return None if self.sensors is None else self.sensors.pop_baro()
+        if self.sensors is None:
+            return None
+        s = self.sensors.pop_baro()
+        return s if self.faults is None else self.faults.baro(s)
 
     def read_mag(self) -> MagSample | None:
-        return None if self.sensors is None else self.sensors.pop_mag()
+        if self.sensors is None:
+            return None
+        s = self.sensors.pop_mag()
+        return s if self.faults is None else self.faults.mag(s)
 
     def read_battery(self) -> BatterySample | None:
         b, self._battery = self._battery, None
@@ -188,6 +202,11 @@ class SimHal:
         constant: the world origin, whose altitude is the ground's.
         """
         return self.origin
+
+    def param_groups(self) -> list[tuple[str, object]]:
+        """The simulator's parameter groups (SIM_*), registered with the vehicle's: the sensor models',
+        the wind's, the faults' and the pace (see sitl/runner.py)."""
+        return list(self.sim_param_groups)
 
     # simulation only
     def truth_state(self) -> VehicleState | None:

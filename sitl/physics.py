@@ -33,7 +33,8 @@ _CULL_HYSTERESIS_M = 0.2  # switch back on 0.2 m lower than off, so hovering at 
 
 @dataclass(frozen=True, slots=True)
 class PhysicsConfig:
-    """Simulation settings: step (µs), start pose (ENU, m; yaw rad), payload, wind (ENU, m/s), GUI."""
+    """Simulation settings: step (µs), start pose (ENU, m; yaw rad), payload, GUI (the wind is
+    :attr:`QuadPhysics.wind`, set by its SIM_WIND_* parameters)."""
 
     step_us: int = 1000
     start_enu_m: Vec3 = (0.0, 0.0, 0.0)
@@ -41,7 +42,6 @@ class PhysicsConfig:
     payload: bool = True
     arm: bool = False  # the articulated arm and gripper (sitl/arm_model.py) instead of the rigid block
     arm_start_deg: tuple[float, float, float, float] = (0.0, 5.0, 170.0, -25.0)  # θ1..θ4 at boot: folded
-    wind_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
     gui: bool = False
     solver_iterations: int = 10
     # Collision culling: while the body origin is higher than this above the ground, the
@@ -91,7 +91,13 @@ class QuadPhysics:
         self.pwm = [airframe.pwm_min_us] * 4
         self._lag = math.exp(-self.dt / airframe.motor_time_constant_s)
         self._rotors = airframe.rotor_positions_frd()
-        self.wind_enu_m_s = cfg.wind_enu_m_s
+        # The air (sitl/wind.py), set by the simulation; None is still air. ``wind_enu_m_s`` is
+        # the wind of the last step, for the sensors and the record.
+        self.wind = None
+        self.wind_enu_m_s: Vec3 = (0.0, 0.0, 0.0)
+        # Per-motor thrust multipliers (fault injection: SIM_ENGINE_MUL on SIM_ENGINE_FAIL's motors),
+        # read every step; None when every motor is whole.
+        self.faults = None
         self.external_force_enu_n: Vec3 = (0.0, 0.0, 0.0)
         self._read_state()
         self._vel_prev = self.vel_enu
@@ -150,6 +156,11 @@ class QuadPhysics:
         w3 = c3 + (om[3] - c3) * lag
         self.omega = [w0, w1, w2, w3]
         f0, f1, f2, f3 = kf * w0 * w0, kf * w1 * w1, kf * w2 * w2, kf * w3 * w3
+        faults = self.faults
+        if faults is not None and faults.engine_fail:
+            mask, mul = faults.engine_fail, faults.engine_mul
+            f0, f1, f2, f3 = (f0 * mul if mask & 1 else f0, f1 * mul if mask & 2 else f1,
+                              f2 * mul if mask & 4 else f2, f3 * mul if mask & 8 else f3)
         self.rotor_thrust_n = (f0, f1, f2, f3)
         (x0, y0, _, s0), (x1, y1, _, s1), (x2, y2, _, s2), (x3, y3, _, s3) = self._rotors
         fz = f0 + f1 + f2 + f3
@@ -160,6 +171,11 @@ class QuadPhysics:
         q = self.orn_xyzw
         q_wxyz = (q[3], q[0], q[1], q[2])
         vx, vy, vz = self.vel_enu
+        wind = self.wind
+        if wind is not None:
+            height = self.pos_enu[2] - self.rest_height_m
+            wn, we, wd = wind.at(self.t_us, height, (vy, vx, -vz), height > 0.05)
+            self.wind_enu_m_s = (we, wn, -wd)
         wx, wy, wz = self.wind_enu_m_s
         ax_, ay_, az_ = quat_rotate_inv(q_wxyz, (vx - wx, vy - wy, vz - wz))
         cq, cl = af.drag_quad_n_per_m2s2, af.drag_lin_n_per_m_s

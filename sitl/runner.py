@@ -21,13 +21,17 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from fcu.copter import MAIN_RATE_HZ, Copter
 from fcu.geo import GeoPoint, ned_to_geo, valid_lat_lon
 from sitl.arm_sim import ArmSim, PackageConfig
+from sitl.faults import FaultEvent, FaultParams, FaultSchedule, SensorFaults, SimControlParams, sim_param_groups
 from sitl.frame_params import frame_defaults
 from sitl.frames import enu_to_ned, heading_to_enu_yaw
 from sitl.hal_sim import SimHal
 from sitl.physics import PhysicsConfig, QuadPhysics
+from sitl.wind import WindModel, WindParams
 
 # The home of missions/delivery_path1.waypoints (its item 0): lat, lon (deg), ground altitude (m AMSL).
 DEFAULT_HOME = GeoPoint(47.3977240337, 8.5455674582, 488.0)
@@ -54,6 +58,9 @@ class SimConfig:
     package: PackageConfig | None = None  # with the articulated arm: where the package starts (None: no package)
     home: GeoPoint = DEFAULT_HOME
     heading_deg: float = DEFAULT_HEADING_DEG
+
+
+WIND_SEED_KEY = 0x57494E44  # mixed with the seed for the turbulence's own stream ("WIND")
 
 
 def physics_for(cfg: SimConfig) -> PhysicsConfig:
@@ -89,7 +96,12 @@ def world_origin(home: GeoPoint, start_enu_m: tuple[float, float, float]) -> Geo
 
 
 class Simulation:
-    """A vehicle in a world: physics + sensors + HAL + FCU, stepped in lock-step."""
+    """A vehicle in a world: physics + sensors + HAL + FCU, stepped in lock-step.
+
+    The simulator's parameters (``SIM_*``: the sensor models, the wind, the faults, the pace) are
+    registered with the vehicle's, so they are set like any other (over MAVLink too) and take
+    effect at once; :meth:`add_faults` schedules sets of them (and gusts) at given times.
+    """
 
     def __init__(self, cfg: SimConfig = SimConfig(), copter_factory: Callable[[SimHal], Copter] | None = None,
                  storage=None) -> None:
@@ -97,14 +109,25 @@ class Simulation:
         self.physics = QuadPhysics(physics_for(cfg))
         self.suite = None
         self.battery = None
+        sc = None
         if cfg.sensors:
             from sitl.sensors import BatteryModel, SensorConfig, SensorSuite
 
             sc = SensorConfig.profile(cfg.gnss_profile)
             self.suite = SensorSuite(sc, cfg.seed)
             self.battery = BatteryModel(sc.battery)
-        self.hal = SimHal(self.physics, self.suite, storage,
-                          origin=world_origin(cfg.home, self.physics.cfg.start_enu_m))
+        origin = world_origin(cfg.home, self.physics.cfg.start_enu_m)
+        self.hal = SimHal(self.physics, self.suite, storage, origin=origin)
+        self.wind_params = WindParams()
+        self.wind = WindModel(self.wind_params, np.random.default_rng([cfg.seed, WIND_SEED_KEY]))
+        self.physics.wind = self.wind
+        self.fault_params = FaultParams()
+        self.physics.faults = self.fault_params
+        if cfg.sensors:
+            self.hal.faults = SensorFaults(self.fault_params, origin.lat_deg)
+        self.control = SimControlParams(speedup=float(cfg.speedup or 0.0))
+        self.hal.sim_param_groups = sim_param_groups(sc, self.wind_params, self.fault_params, self.control)
+        self.schedule = FaultSchedule()
         self.arm_sim = None
         if cfg.physics.arm:
             self.arm_sim = ArmSim(self.physics, self.hal, seed=cfg.seed, package=cfg.package)
@@ -118,6 +141,7 @@ class Simulation:
         self._next_battery_us = 0
         self._wall0 = time.perf_counter()
         self._sim0_us = 0
+        self._paced_at = self.control.speedup
         self.observers: list[Callable[[Simulation], None]] = []
 
     @property
@@ -127,10 +151,25 @@ class Simulation:
     def close(self) -> None:
         self.physics.close()
 
+    def add_faults(self, events: list[FaultEvent]) -> None:
+        """Schedule ``events`` (times in simulated s from boot) with those already scheduled and not yet due.
+
+        Raises ParamError for an event naming no parameter, ValueError for a bad time or gust,
+        before anything is scheduled.
+        """
+        FaultSchedule.check(events, lambda name: name in self.fcu.params)
+        pending = self.schedule.events[len(self.schedule.applied):]
+        applied = self.schedule.applied
+        self.schedule = FaultSchedule([*pending, *events])
+        self.schedule.applied = applied
+
     def step(self) -> None:
         """One physics step, preceded by an FCU tick when one is due."""
         ph = self.physics
         t = ph.t_us
+        sched = self.schedule
+        if sched.next_us is not None and t >= sched.next_us:
+            sched.due(t, self.fcu.params.set, self.wind.add_gust)
         if t >= self.next_fcu_us:
             self.fcu.tick()
             self.next_fcu_us += self.fcu_period_us
@@ -154,20 +193,24 @@ class Simulation:
         end = self.physics.t_us + round(timeout_s * 1e6)
         check_every = self.fcu_period_us
         next_check = self.physics.t_us
-        speedup = self.cfg.speedup
+        control = self.control
         while self.physics.t_us < end:
             self.step()
             if self.physics.t_us >= next_check:
                 next_check += check_every
                 if done():
                     return True
-                if speedup:
-                    self._pace(speedup)
+                if control.speedup:
+                    self._pace(control.speedup)
         if raise_on_timeout:
             raise TimeoutError(f"condition not met within {timeout_s} s of simulated time")
         return False
 
     def _pace(self, speedup: float) -> None:
+        if speedup != self._paced_at:  # SIM_SPEEDUP changed: pace from here
+            self._paced_at = speedup
+            self._wall0 = time.perf_counter()
+            self._sim0_us = self.physics.t_us
         ahead = (self.physics.t_us - self._sim0_us) * 1e-6 / speedup - (time.perf_counter() - self._wall0)
         if ahead > 0.002:
             time.sleep(ahead)

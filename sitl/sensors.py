@@ -219,15 +219,16 @@ class GnssConfig:
     is 100 ms). The position is the body origin's (no antenna lever arm).
     """
 
-    rate_hz: float = param("SIM_GPS_HZ", 10, "Hz", 1, 50, "GNSS solution rate.")
+    rate_hz: float = param("SIM_GPS1_HZ", 10, "Hz", 1, 50, "GNSS solution rate.", aliases=("SIM_GPS_HZ",))
     delay_ms: float = param(
         "SIM_GPS_DELAY_MS", 110, "ms", 0, 500,
         "Time from a solution's time of validity until the FCU receives it.",
     )
     enabled: int = param(
-        "SIM_GPS_ENABLE", 1, "", 0, 1,
-        "0 simulates loss of lock: no new solutions (those in flight still arrive).",
-        integer=True, values=_ENABLE_VALUES,
+        "SIM_GPS1_ENABLE", 1, "", 0, 1,
+        "0 simulates loss of lock: no new solutions (those in flight still arrive). ArduPilot's "
+        "receiver goes on sending without a fix instead.",
+        integer=True, values=_ENABLE_VALUES, aliases=("SIM_GPS_ENABLE",),
     )
     pos_h_rnd: float = param(
         "SIM_GPS_H_RND", 0.7, "m", 0, 100, "Horizontal position white noise sigma, per axis.",
@@ -248,7 +249,8 @@ class GnssConfig:
         "SIM_GPS_FIX", 3, "", 0, 6, "Fix type reported (MAVLink GPS_FIX_TYPE).",
         integer=True, values=FIX_TYPE_VALUES,
     )
-    num_sats: int = param("SIM_GPS_NUMSATS", 18, "", 0, 64, "Satellites used, reported.", integer=True)
+    num_sats: int = param("SIM_GPS1_NUMSATS", 18, "", 0, 64, "Satellites used, reported.", integer=True,
+                          aliases=("SIM_GPS_NUMSATS",))
     glitch_n: float = param("SIM_GPS_GLTCH_N", 0, "m", -1e4, 1e4, "North position offset (fault injection).")
     glitch_e: float = param("SIM_GPS_GLTCH_E", 0, "m", -1e4, 1e4, "East position offset (fault injection).")
     glitch_d: float = param("SIM_GPS_GLTCH_D", 0, "m", -1e4, 1e4, "Down position offset (fault injection).")
@@ -334,11 +336,13 @@ class BatteryConfig:
     estimate: ≈ 4 mΩ per 5.9 Ah cell, 12 in series, 2 packs in parallel ≈ 25 mΩ.
     """
 
-    cells: int = param("SIM_BATT_CELLS", 12, "", 1, 24, "Cells in series.", integer=True)
     capacity_ah: float = param(
         "SIM_BATT_CAP_AH", 11.87, "Ah", 0.1, 200, "Usable capacity of the whole pack (all parallel strings).",
     )
     r_int_ohm: float = param("SIM_BATT_R_OHM", 0.025, "Ohm", 0, 2, "Internal resistance of the whole pack.")
+    full_voltage: float = param("SIM_BATT_VOLTAGE", 52.8, "V", 0, 100, "Open-circuit voltage of the full pack; "
+                                "every open-circuit voltage scales with it, so lowering it in flight ages the "
+                                "pack at once (a battery-failsafe test, as in ArduPilot's).")
     soc_init: float = param("SIM_BATT_SOC", 1.0, "", 0, 1, "State of charge at start-up (1 = full).")
 
 
@@ -363,12 +367,38 @@ class SensorConfig:
     def param_groups(self) -> tuple[tuple[str, Any], ...]:
         """(title, group) pairs, ready for :meth:`fcu.params.ParamRegistry.add_group`."""
         return (
-            ("Simulated IMU", self.imu),
-            ("Simulated GNSS", self.gnss),
-            ("Simulated barometer", self.baro),
-            ("Simulated magnetometer", self.mag),
-            ("Simulated battery", self.battery),
+            ("SITL: simulated IMU", self.imu),
+            ("SITL: simulated GNSS", self.gnss),
+            ("SITL: simulated barometer", self.baro),
+            ("SITL: simulated magnetometer", self.mag),
+            ("SITL: simulated battery", self.battery),
         )
+
+
+# The noise and drift figures of each sensor model (attribute names in its config): what a noise
+# scale multiplies. Rates, delays, biases set as faults and the earth's field are not noise.
+NOISE_FIELDS: Final = MappingProxyType({
+    "imu": ("gyro_noise", "gyro_bias_rw", "gyro_bias_on", "accel_noise", "accel_bias_rw", "accel_bias_on"),
+    "gnss": ("pos_h_rnd", "pos_v_rnd", "drift_h", "drift_v", "vel_rnd"),
+    "baro": ("noise", "drift_rw"),
+    "mag": ("noise",),
+})
+
+
+def scale_noise(config: SensorConfig, k: float) -> None:
+    """Multiply every noise and drift figure of ``config`` (:data:`NOISE_FIELDS`) by ``k`` ≥ 0, in place.
+
+    0 gives ideal sensors (no noise, no drift); each figure is clamped to its parameter's range.
+    Raises ValueError for a negative or non-finite ``k``.
+    """
+    if not (math.isfinite(k) and k >= 0.0):
+        raise ValueError(f"noise scale must be finite and >= 0, got {k}")
+    for part, names in NOISE_FIELDS.items():
+        group = getattr(config, part)
+        metas = {f.name: f.metadata["param"] for f in fields(group) if "param" in f.metadata}
+        for name in names:
+            meta = metas[name]
+            setattr(group, name, min(max(getattr(group, name) * k, meta.min), meta.max))
 
 
 def param_names(group_cls: type) -> tuple[str, ...]:
@@ -672,7 +702,8 @@ def cell_ocv_v(soc: float) -> float:
 
 
 class BatteryModel:
-    """Equivalent circuit R_int: V = cells·OCV(SoC) − I·R; consumed charge integrates I."""
+    """Equivalent circuit R_int: V = OCV(SoC) − I·R, the cell curve scaled to SIM_BATT_VOLTAGE (12 cells of
+    4.40 V by default); consumed charge integrates I."""
 
     def __init__(self, config: BatteryConfig) -> None:
         self.config = config
@@ -683,8 +714,14 @@ class BatteryModel:
     def voltage_v(self) -> float:
         """Terminal voltage of the last step, V (the open-circuit voltage before the first)."""
         if self._voltage_v is None:
-            return self.config.cells * cell_ocv_v(self.soc)
+            return self.ocv_v
         return self._voltage_v
+
+    @property
+    def ocv_v(self) -> float:
+        """Open-circuit voltage of the pack now, V: the cell curve scaled to SIM_BATT_VOLTAGE."""
+        cfg = self.config
+        return cell_ocv_v(self.soc) * cfg.full_voltage / CELL_OCV_V[-1]
 
     @property
     def consumed_mah(self) -> float:
@@ -709,7 +746,7 @@ class BatteryModel:
         cfg = self.config
         self._consumed_mah += current_a * dt_s * MAH_PER_AS
         soc = self.soc
-        voltage = cfg.cells * cell_ocv_v(soc) - current_a * cfg.r_int_ohm
+        voltage = cell_ocv_v(soc) * cfg.full_voltage / CELL_OCV_V[-1] - current_a * cfg.r_int_ohm
         self._voltage_v = voltage
         return BatterySample(
             t_us, voltage, float(current_a), self._consumed_mah, min(1.0, max(0.0, soc))

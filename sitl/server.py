@@ -186,7 +186,8 @@ class SitlServer:
 
     The loop (:meth:`serve_forever`, :meth:`run_for`, :meth:`run_until`) runs in the calling
     thread and steps ``sim`` itself, one FCU tick at a time; :meth:`stop` may be called from
-    another thread or a signal handler. Leave ``sim.cfg.speedup`` None: the server paces.
+    another thread or a signal handler. The server paces by SIM_SPEEDUP (``sim.control.speedup``),
+    which ``speedup`` sets and a ground station may change in flight.
     """
 
     def __init__(self, sim: Simulation, tcp: Address | None = DEFAULT_TCP, udp_out: Address | None = DEFAULT_UDP_OUT,
@@ -195,7 +196,7 @@ class SitlServer:
             raise ValueError(f"speedup must be a finite number >= 0, got {speedup}")
         self.sim = sim
         self.hal: SimHal = sim.hal
-        self.speedup = speedup
+        sim.control.speedup = float(speedup)  # SIM_SPEEDUP: a ground station may change it in flight
         self.stats = ServerStats()
         self._sel = selectors.DefaultSelector()
         self._clients: dict[int, _TcpClient] = {}
@@ -428,6 +429,11 @@ class SitlServer:
                 return
 
     # ------------------------------------------------------------------ the loop
+    @property
+    def speedup(self) -> float:
+        """Simulated seconds per wall-clock second (0: as fast as possible): the SIM_SPEEDUP parameter."""
+        return self.sim.control.speedup
+
     def _run(self, done: Callable[[], bool] | None, end_us: int | None) -> bool:
         """Tick until ``done()`` (True), ``end_us`` of simulated time or :meth:`stop` (False)."""
         if self._closed:
@@ -437,16 +443,23 @@ class SitlServer:
         tick_s = sim.fcu_period_us * 1e-6
         wall0 = clock()
         sim0_us = sim.t_us
+        control = sim.control
+        paced_at = control.speedup
         while True:
             if self._stop_requested:
                 self._stop_requested = False
                 return False
             if end_us is not None and sim.t_us >= end_us:
                 return False
-            if self.speedup > 0.0:
-                due = wall0 + (sim.t_us - sim0_us) * 1e-6 / self.speedup
+            speedup = control.speedup
+            if speedup != paced_at:  # SIM_SPEEDUP changed: pace from here
+                paced_at = speedup
+                wall0 = clock()
+                sim0_us = sim.t_us
+            if speedup > 0.0:
+                due = wall0 + (sim.t_us - sim0_us) * 1e-6 / speedup
                 late = clock() - due
-                if late > tick_s / self.speedup:
+                if late > tick_s / speedup:
                     self.stats.late_ticks += 1
                     if late > MAX_LAG_S:
                         self.stats.reanchors += 1

@@ -250,7 +250,10 @@ class ParamProtocol:
 
     def _value_message(self, ch: Channel, name: str, count: int, index: int) -> object:
         value = self._registry.get(name)
-        return ch.mav.param_value_encode(name.encode("ascii"), float32(float(value)), self._types[name], count, index)
+        ptype = self._types.get(name)
+        if ptype is None:  # an older spelling (an alias): answered under the name it was asked by
+            ptype = param_type_for(self._registry.meta(name))
+        return ch.mav.param_value_encode(name.encode("ascii"), float32(float(value)), ptype, count, index)
 
     def _unknown(self, raw: object) -> None:
         if isinstance(raw, bytes | bytearray):

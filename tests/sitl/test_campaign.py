@@ -119,7 +119,7 @@ def test_raising_hanging_and_dying_runs_are_recorded_failed(tmp_path: Path, back
         assert "synthetic failure for seed 9001" in by_seed[(9001, m)]["error"]
         assert "timed out after 2 s" in by_seed[(9002, m)]["error"]
         died = by_seed[(9003, m)]["error"]
-        assert ("exit code 3" in died) if backend == "local" else ("WorkerCrashedError" in died), died
+        assert "the run's process died (exit code 3)" in died, died  # on Ray too: the run has its own process
         assert all(by_seed[(s, m)]["status"] == "failed" for s in (9001, 9002, 9003))
 
 

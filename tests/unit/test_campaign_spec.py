@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_tools.campaign import AXIS_DEFAULTS, SpecError, load_spec, tracking_per_axis, wind_enu
+from gcs_tools.campaign import AXIS_DEFAULTS, SpecError, fault_label, load_spec, tracking_per_axis
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 HEAD = f'[campaign]\nname = "t"\nmission = "{MISSIONS / "delivery.waypoints"}"\n'
@@ -40,7 +40,7 @@ def test_cases_are_taken_as_listed(tmp_path: Path) -> None:
 
 def test_shipped_examples_load() -> None:
     sizes = {p.stem: len(load_spec(p).runs) for p in sorted((MISSIONS / "campaigns").glob("*.toml"))}
-    assert sizes == {"estimator_seeds": 8, "model_mismatch": 15, "wind_sweep": 24}
+    assert sizes == {"estimator_seeds": 8, "faults_turbulence": 16, "model_mismatch": 15, "wind_sweep": 24}
 
 
 CASES_HEAD = HEAD.replace('name = "t"', 'name = "t"\ncombine = "cases"')
@@ -49,8 +49,21 @@ ERRORS = [
     (HEAD + "[axes]\nseed = [1]\n[extra]\nx = 1\n", 6, "extra: unknown table or key"),
     (HEAD + "colour = 3\n[axes]\nseed = [1]\n", 4, "campaign.colour: unknown key"),
     (HEAD + "[axes]\nseed = [1]\nwind_speed = [1]\n", 6, "axes.wind_speed: unknown axis"),
-    (HEAD + "[axes]\nturbulence = [0.1]\n", 5, "axes.turbulence: not supported yet"),
-    (HEAD + "[axes]\nfaults = [1]\n", 5, "axes.faults: not supported yet"),
+    (HEAD + '[axes]\ncontroller = ["mrac"]\n', 5, "axes.controller: not supported yet"),
+    (HEAD + "[axes]\nturbulence_m_s = [-0.1]\n", 5, "axes.turbulence_m_s: must be in"),
+    (HEAD + "[axes]\nnoise_scale = [11]\n", 5, "axes.noise_scale: must be in"),
+    (HEAD + "[axes]\nfaults = [1]\n", 5, "axes.faults: must be a list of events"),
+    (HEAD + "[axes]\nfaults = [[1]]\n", 5, "axes.faults: an event must be a table"),
+    (HEAD + '[axes]\nfaults = [[{t_s = 1, param = "SIM_NOPE", value = 1}]]\n', 5,
+     "axes.faults: SIM_NOPE: no such parameter"),
+    (HEAD + '[axes]\nfaults = [[{t_s = 1, param = "SIM_ENGINE_MUL", value = 2}]]\n', 5,
+     "axes.faults: SIM_ENGINE_MUL: value 2 is outside [0, 1]"),
+    (HEAD + '[axes]\nfaults = [[{t_s = -1, param = "SIM_ENGINE_MUL", value = 0.5}]]\n', 5,
+     "axes.faults: t_s must be >= 0"),
+    (HEAD + '[axes]\nfaults = [[{t_s = 1, param = "SIM_ENGINE_MUL"}]]\n', 5, "axes.faults: an event has the keys"),
+    (HEAD + "[axes]\nfaults = [[{t_s = 1, gust_m_s = 5, gust_s = 0, gust_from_deg = 0}]]\n", 5,
+     "axes.faults: a gust needs gust_s > 0"),
+    (HEAD + '[axes]\nfaults = [{name = "", events = []}]\n', 5, "axes.faults: a named fault set is"),
     (HEAD + '[axes]\nseed = [1, "2"]\n', 5, "axes.seed: must be an integer"),
     (HEAD + "[axes]\nseed = [1.5]\n", 5, "axes.seed: must be an integer"),
     (HEAD + '[axes]\nestimator = ["ekf2"]\n', 5, "axes.estimator: must be one of"),
@@ -106,11 +119,14 @@ def test_a_bad_mission_file_is_refused_before_anything_runs(tmp_path: Path) -> N
                         + "[axes]\nseed = [1]\n"))
 
 
-def test_wind_from_the_north_blows_south() -> None:
-    e, n, u = wind_enu(4.0, 0.0)
-    assert (round(e, 9), n, u) == (0.0, -4.0, 0.0)
-    e, n, _ = wind_enu(2.0, 90.0)  # from the east: toward the west
-    assert (e, round(n, 9)) == (-2.0, 0.0)
+def test_fault_sets_expand_and_are_labelled_by_name(tmp_path: Path) -> None:
+    s = load_spec(_spec(tmp_path, HEAD + '[axes]\nfaults = [[], {name = "motor80", events = [{t_s = 10, '
+                        'param = "SIM_ENGINE_FAIL", value = 1}, {t_s = 10, param = "SIM_ENGINE_MUL", value = 0.8}]}, '
+                        '[{t_s = 5, gust_m_s = 6, gust_s = 4, gust_from_deg = 90}]]\n'))
+    assert [fault_label(r["faults"]) for r in s.runs] == [
+        "none", "motor80", json.dumps([{"gust_from_deg": 90, "gust_m_s": 6, "gust_s": 4, "t_s": 5}], sort_keys=True)]
+    assert s.swept == ("faults",)
+    assert AXIS_DEFAULTS["faults"] == [] and fault_label(AXIS_DEFAULTS["faults"]) == "none"
 
 
 def test_tracking_per_axis_measures_the_offset_from_the_nearest_leg() -> None:

@@ -39,7 +39,7 @@ class Demo:
     """Parameters chosen for the edge cases: a 16-character name, each integer width, an enum."""
 
     full: float = param("DEMO_SIXTEEN_CHR", 0.25, "", 0.0, 1.0, "Name of exactly 16 characters.")
-    gain: float = param("DEMO_GAIN", 1.5, "1/s", 0.0, 10.0, "A gain.")
+    gain: float = param("DEMO_GAIN", 1.5, "1/s", 0.0, 10.0, "A gain.", aliases=("DEMO_OLD_GAIN",))
     small: int = param("DEMO_I8", 3, "", -5, 100, "Fits an int8.", integer=True)
     mid: int = param("DEMO_I16", 1500, "us", 800, 2200, "Needs an int16.", integer=True)
     big: int = param("DEMO_I32", 100000, "ms", 0, 1000000, "Needs an int32.", integer=True)
@@ -198,6 +198,23 @@ def test_read_by_name_echoes_index_minus_one_and_by_index_gives_name(rig):
     rig.read(index=i)
     (m,) = rig.values()
     assert (m.param_id, m.param_value, m.param_index) == ("DEMO_I32", 100000.0, i)
+
+
+def test_an_older_spelling_reads_and_sets_the_parameter_and_is_answered_by_that_name(rig):
+    seen = []
+    rig.reg.subscribe(lambda name, value: seen.append((name, value)))
+    rig.read("DEMO_OLD_GAIN")
+    (m,) = rig.values()
+    assert (m.param_id, m.param_value, m.param_index) == ("DEMO_OLD_GAIN", 1.5, INDEX_NONE)
+    rig.set("DEMO_OLD_GAIN", 4.0)
+    (m,) = rig.values()
+    assert (m.param_id, m.param_value) == ("DEMO_OLD_GAIN", 4.0)
+    assert rig.demo.gain == 4.0 and rig.reg.get("DEMO_GAIN") == 4.0 and seen == [("DEMO_GAIN", 4.0)]
+    rig.set("DEMO_OLD_GAIN", 11.0)  # refused like the parameter itself: the old value echoed
+    (m,) = rig.values()
+    assert (m.param_id, m.param_value) == ("DEMO_OLD_GAIN", 4.0) and "not in 0..10" in rig.texts[-1][1]
+    assert "DEMO_OLD_GAIN" not in rig.reg.names() and rig.reg.canonical("DEMO_OLD_GAIN") == "DEMO_GAIN"
+    assert rig.reg.index("DEMO_OLD_GAIN") == rig.reg.index("DEMO_GAIN")
 
 
 def test_sixteen_character_name_without_terminator_both_ways(rig):
