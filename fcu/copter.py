@@ -35,7 +35,7 @@ from fcu.control.mixer import GROUND_IDLE, SPOOLING_UP, THROTTLE_UNLIMITED, Moto
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
-from fcu.estimation.interface import Estimator, EstimatorHealth
+from fcu.estimation.interface import EKF_CONST_POS_MODE, EKF_POS_HORIZ_ABS, Estimator, EstimatorHealth
 from fcu.estimation.truth import TruthEstimator
 from fcu.geo import GeoPoint, geo_to_ned, ned_to_geo
 from fcu.geometry import quat_to_euler
@@ -53,6 +53,7 @@ from fcu.mission.items import MissionItem
 from fcu.mission.store import MissionStore
 from fcu.modes.auto import AutoMode, AutoParams
 from fcu.modes.base import (
+    ALT_HOLD,
     GUIDED,
     LAND,
     MODE_NAMES,
@@ -190,6 +191,8 @@ class Copter:
         initial = self.sys.initial_mode if any(m.number == self.sys.initial_mode for m in modes) else GUIDED
         self.modes = ModeManager(modes, initial)
         self.sup_state = SupervisorState()
+        self.position_ok = False  # the estimate has a horizontal position (refreshed by the supervisor task)
+        self.velocity_ok = False  # ... and a measured or dead-reckoned velocity
         self.rc = RcInput()
         self.home_ned_m: Vec3 | None = None
         self.home_yaw_rad = 0.0
@@ -349,10 +352,18 @@ class Copter:
         now = self.hal.now_us() if now is None else now
         p = self.payload
         return ModeContext(now, self.est, self._yaw(), self.rc, self.home_ned_m, self.flying, p.busy,
-                           p.manip_clear, self.armed)
+                           p.manip_clear, self.armed, self.position_ok, self.velocity_ok)
+
+    def _horizontal_position_ok(self) -> bool:
+        """The estimate is valid and has a horizontal position (EKF_POS_HORIZ_ABS: GNSS fused lately);
+        refreshes :attr:`velocity_ok` too (not yet fallen back to a constant position)."""
+        flags = self.estimator.health().flags
+        self.velocity_ok = self.est.valid and not flags & EKF_CONST_POS_MODE
+        return self.est.valid and bool(flags & EKF_POS_HORIZ_ABS)
 
     def mode_conditions(self) -> ModeConditions:
-        return ModeConditions(position_ok=self.est.valid, armed=self.armed, flying=self.flying,
+        self.position_ok = self._horizontal_position_ok()
+        return ModeConditions(position_ok=self.position_ok, armed=self.armed, flying=self.flying,
                               rc_ok=self.rc.valid, home_set=self.home_ned_m is not None,
                               mission_items=self.gcs.mission_nav_items())
 
@@ -394,6 +405,7 @@ class Copter:
     def _task_supervisor(self) -> None:
         now = self.hal.now_us()
         st = self.sup_state
+        self.position_ok = self._horizontal_position_ok()
         if st.phase == Phase.DISARMED:
             if self.home_ned_m is None and self.ahrs.usable(now) and self.origin() is not None \
                     and self.estimator.health().arm_ready:
@@ -403,11 +415,15 @@ class Copter:
         weight = (self.psc.mass + self.payload.mass_kg) * GRAVITY_M_S2
         low_thrust = self.motors.saturation.thrust_neg or self.act_sp.thrust_n < LOW_THRUST_FRAC * weight
         v = self.est.vel_ned_m_s
-        still = abs(v[0]) < STILL_SPEED_M_S and abs(v[1]) < STILL_SPEED_M_S and abs(v[2]) < STILL_SPEED_M_S
+        # Without a position fix the horizontal velocity is dead-reckoned and drifts (a touchdown's jolt
+        # alone makes it wrong by a metre a second), so only the vertical speed counts, as ArduCopter's
+        # land detector never looks at the horizontal one.
+        still = abs(v[2]) < STILL_SPEED_M_S and (not self.position_ok or (
+            abs(v[0]) < STILL_SPEED_M_S and abs(v[1]) < STILL_SPEED_M_S))
         mode = self.modes.current
         descending = self.modes.is_landing or (mode.manual_throttle and self.rc.throttle < 0.05)
         idle = self.motors.desired == GROUND_IDLE
-        inp = SupervisorInputs(now, self.ahrs.usable(now), low_thrust, still, descending, idle)
+        inp = SupervisorInputs(now, self.ahrs.usable(now), low_thrust, still, descending, idle, self.position_ok)
         new, events = supervise(st, inp, self.sup)
         self.sup_state = new._replace(phase=st.phase)  # the events below move the phase
         for ev in events:
@@ -431,6 +447,29 @@ class Copter:
             self._apply(ev, "EKF failsafe: blind descent ended")
         elif ev == Event.IDLE_TIMEOUT:
             self._apply(ev, "auto-disarm: armed on the ground without take-off")
+        elif ev == Event.POSITION_LOST:
+            self._position_lost()
+        elif ev == Event.POSITION_OK:
+            self.send_statustext("EKF failsafe cleared: position back", SEV_WARNING)
+
+    def _position_lost(self) -> None:
+        """The estimate lost its horizontal position in flight (GNSS lost or rejected): FS_EKF_ACTION.
+
+        Flying on a position it no longer has, a position-controlled mode would chase its target
+        with a frozen estimate: a fly-away. LAND descends level instead (fcu/modes/land.py).
+        """
+        action = self.sup.fs_ekf_action
+        self.send_statustext("EKF failsafe: position lost", SEV_CRITICAL)
+        needs_position = MODE_TABLE[self.modes.number].requires_position
+        target = None
+        if action == 3 or (action == 1 and needs_position):
+            target = LAND
+        elif action == 2 and needs_position:
+            target = ALT_HOLD if ALT_HOLD in self.modes.modes else LAND
+        if target is not None and self.modes.number != target:
+            self.modes.force(target, self.mode_context())
+            self._log_mode()
+            self.send_statustext(f"Failsafe: {MODE_NAMES[target]}", SEV_WARNING)
 
     def _estimate_lost(self) -> None:
         """The state estimate is lost in flight (no attitude, or stale): descend blind.

@@ -45,10 +45,14 @@ class Event(Enum):
     ESTIMATE_OK = "estimate ok"
     BLIND_TIMEOUT = "blind descent ended"  # FS_EKF_TIME passed in BLIND
     IDLE_TIMEOUT = "auto-disarm"  # DISARM_DELAY passed armed on the ground
+    POSITION_LOST = "position lost"  # in flight, the estimate has no horizontal position any more (GNSS lost)
+    POSITION_OK = "position ok"  # ... and has it back
 
 
 P, E = Phase, Event
 PHASE_TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
+    # The position failsafe changes the mode, not the phase.
+    **{(ph, ev): ph for ph in Phase for ev in (E.POSITION_LOST, E.POSITION_OK)},
     (P.DISARMED, E.ARM): P.GROUND,
     (P.DISARMED, E.DISARM): P.DISARMED,
     (P.DISARMED, E.TAKEOFF): P.DISARMED,
@@ -107,6 +111,13 @@ class SupervisorParams:
                                  "flight (blind descent).")
     fs_ekf_time: float = param("FS_EKF_TIME", 20.0, "s", 5.0, 120.0,
                                "Longest blind descent; the motors stop after it (the vehicle is down or lost).")
+    fs_ekf_action: int = param("FS_EKF_ACTION", 1, "", 0, 3,
+                               "What the vehicle does when its estimate loses the horizontal position in flight "
+                               "(GNSS lost or rejected for EK3's 1 s): ArduCopter's values. LAND then descends "
+                               "level, holding its heading, drifting with the wind, without a fly-away.",
+                               integer=True, values=((0, "report only"), (1, "LAND if the mode needs a position"),
+                                                     (2, "ALT_HOLD if the mode needs a position"),
+                                                     (3, "LAND from any mode")))
 
 
 class ArmingInputs(NamedTuple):
@@ -154,6 +165,7 @@ class SupervisorInputs(NamedTuple):
     still: bool
     descending: bool
     idle_on_ground: bool
+    position_ok: bool = True  # the estimate has a horizontal position (EKF_POS_HORIZ_ABS)
 
 
 class SupervisorState(NamedTuple):
@@ -162,6 +174,7 @@ class SupervisorState(NamedTuple):
     landed_since_us: int | None = None
     blind_since_us: int = 0
     land_maybe: bool = False
+    position_lost: bool = False  # POSITION_LOST raised and not yet answered by POSITION_OK
 
 
 def supervise(s: SupervisorState, inp: SupervisorInputs, p: SupervisorParams
@@ -197,10 +210,16 @@ def supervise(s: SupervisorState, inp: SupervisorInputs, p: SupervisorParams
             events.append(Event.ESTIMATE_OK)
         elif now - s.blind_since_us > p.fs_ekf_time * US_PER_S:
             events.append(Event.BLIND_TIMEOUT)
+    position_lost = s.position_lost
+    if phase == Phase.FLYING and inp.estimate_usable and inp.position_ok == position_lost:
+        events.append(Event.POSITION_OK if position_lost else Event.POSITION_LOST)
+        position_lost = not position_lost
+    elif phase == Phase.DISARMED:
+        position_lost = False
     blind_since = s.blind_since_us
     for ev in events:
         nxt = transition(phase, ev)
         if nxt == Phase.BLIND and phase != Phase.BLIND:
             blind_since = now
         phase = nxt
-    return SupervisorState(phase, s.armed_us, landed_since, blind_since, land_maybe), tuple(events)
+    return SupervisorState(phase, s.armed_us, landed_since, blind_since, land_maybe, position_lost), tuple(events)

@@ -680,6 +680,22 @@ def run_local(tasks: list[RunTask], workers: int, timeout_s: float) -> Iterator[
             run.kill()
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Raise CampaignError unless something accepts a TCP connection at ``address`` (HOST:PORT, or
+    ray://HOST:PORT): Ray itself retries a wrong address for minutes before it gives up."""
+    import socket
+
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise CampaignError(f"--address {address!r} is not HOST:PORT (the head node's GCS address)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise CampaignError(f"cannot start or join the Ray cluster at {address}: nothing answers there "
+                            f"({err.strerror or err}); is `ray start --head` running?") from err
+
+
 RAY_GRACE_S = 30.0  # wall time beyond the run's own time-out before the driver cancels a Ray task, s
 
 
@@ -699,6 +715,8 @@ def run_ray(tasks: list[RunTask], workers: int | None, timeout_s: float, address
     except ImportError as err:
         raise CampaignError("the ray backend needs Ray: pip install -e '.[ray]'") from err
     started = not ray.is_initialized()
+    if started and address and address != "auto":
+        _check_reachable(address)
     if started:
         try:
             if address:

@@ -143,6 +143,7 @@ GLITCH_TIMEOUT_US = 1_000_000  # GNSS rejected continuously this long -> EKF_GPS
 # Rejected continuously this long -> reset position/velocity to GNSS (ArduPilot EKF3
 # gpsRetryTimeNoTAS_ms = 7000 ms), µs
 GNSS_RESET_TIMEOUT_US = 7_000_000
+BARO_OFS_TC_S = 10.0  # time constant of the baro-to-GNSS height offset tracked for the fallback, s
 HGT_TIMEOUT_US = 1_000_000  # no accepted height for this long -> vertical position flag drops, µs
 HGT_RESET_TIMEOUT_US = 5_000_000  # height rejected continuously this long -> reset to it, µs
 # Constant-position mode: fuse the held position with this σ (PX4 EKF2_NOAID_NOISE default 10 m)
@@ -309,6 +310,7 @@ class EskfCounters:
     hgt_fused: int = 0
     hgt_rejected: int = 0
     hgt_resets: int = 0
+    hgt_baro_fallback: int = 0  # baro samples fused in place of a GNSS height that stopped
     mag_fused: int = 0
     mag_rejected: int = 0
     mag_unusable: int = 0
@@ -664,6 +666,8 @@ class Eskf:
         self._aided_since = 0
         self._last_gnss_rx = _LONG_AGO_US
         self._last_pos_fuse = _LONG_AGO_US
+        self._baro_gnss_ofs: float | None = None  # baro altitude minus the GNSS-based estimate, m (filtered)
+        self._baro_ofs_us = 0  # time of the last sample that updated it, µs
         self._last_vel_fuse = _LONG_AGO_US
         self._last_hgt_fuse = _LONG_AGO_US
         self._gnss_rej_start: int | None = None
@@ -1381,11 +1385,31 @@ class Eskf:
         self._gnss_rej_start = None
 
     def _fuse_baro(self, s: BaroSample) -> None:
-        """Baro height: z = alt_m (up), h(x) = -p_D, H = -e_D."""
+        """Baro height: z = alt_m (up), h(x) = -p_D, H = -e_D.
+
+        With GNSS as the height source the baro is the fallback, as in EKF3: while GNSS heights
+        are fused, the offset of the baro altitude from the estimate is tracked (a first-order
+        filter of ``BARO_OFS_TC_S``); when they stop for ``GNSS_TIMEOUT_US`` (receiver lost), the
+        baro, less that offset, is fused instead, so the height does not drift on the IMU alone.
+        """
         prm = self.params
-        if int(prm.hgt_source) != HGT_SOURCE_BARO:
-            return
-        y = s.alt_m + self._p[2]
+        src = int(prm.hgt_source)
+        alt = s.alt_m
+        if src != HGT_SOURCE_BARO:
+            if src != HGT_SOURCE_GPS:
+                return
+            if self._aided and s.t_us - self._last_pos_fuse <= GNSS_TIMEOUT_US:
+                d = alt + self._p[2]
+                ofs = self._baro_gnss_ofs
+                k = min(1.0, (s.t_us - self._baro_ofs_us) * 1e-6 / BARO_OFS_TC_S)
+                self._baro_gnss_ofs = d if ofs is None else ofs + k * (d - ofs)
+                self._baro_ofs_us = s.t_us
+                return
+            if self._baro_gnss_ofs is None:
+                return
+            alt -= self._baro_gnss_ofs
+            self.counters.hgt_baro_fallback += 1
+        y = alt + self._p[2]
         var = prm.alt_noise**2
         ratio = y * y / ((0.01 * prm.hgt_gate) ** 2 * (self._P[2, 2] + var))
         self._hgt_ratio = ratio
@@ -1394,7 +1418,7 @@ class Eskf:
             if self._hgt_rej_start is None:
                 self._hgt_rej_start = s.t_us
             elif s.t_us - self._hgt_rej_start > HGT_RESET_TIMEOUT_US:
-                self._reset_height(-s.alt_m, var, s.t_us)
+                self._reset_height(-alt, var, s.t_us)
             return
         self._hgt_rej_start = None
         # as a measurement of p_D = -alt (H = e_D, innovation -y): the same update

@@ -76,7 +76,7 @@ class ModeContext:
     home_ned_m: home in the local frame (None until set); flying: airborne;
     payload_busy: a gripper or manipulator action is in progress (AUTO and GUIDED hold
     their next leg until it ends); manip_stowed: the arm is folded (or not fitted);
-    armed: the motors are armed.
+    armed: the motors are armed; position_ok: the estimate has a horizontal position.
     """
 
     now_us: int
@@ -88,6 +88,8 @@ class ModeContext:
     payload_busy: bool = False
     manip_stowed: bool = True
     armed: bool = False
+    position_ok: bool = True  # the estimate has a horizontal position (LAND descends level without one)
+    velocity_ok: bool = True  # its horizontal velocity is measured or dead-reckoned, not a constant-position guess
 
 
 class Mode(Protocol):
@@ -133,7 +135,7 @@ MODE_TABLE: dict[int, ModeRequirements] = {
     GUIDED: ModeRequirements(GUIDED, "GUIDED", True, True),
     LOITER: ModeRequirements(LOITER, "LOITER", True, True),
     RTL: ModeRequirements(RTL, "RTL", True, False, requires_home=True),
-    LAND: ModeRequirements(LAND, "LAND", True, False),
+    LAND: ModeRequirements(LAND, "LAND", False, False),  # as ArduCopter's: it lands without a position too
     # BRAKE: unlike ArduCopter, armable on the ground, because MAVSDK's Action.arm() switches to
     # BRAKE (its "hold") before arming.
     BRAKE: ModeRequirements(BRAKE, "BRAKE", True, True),

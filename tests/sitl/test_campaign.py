@@ -24,7 +24,8 @@ pytestmark = pytest.mark.sitl
 ROOT = Path(__file__).resolve().parents[2]
 VOLATILE = ("wall_s", "finished_at")  # wall-clock columns: the only ones allowed to differ between backends
 
-# Two delivery flights that differ in every kind of axis: seed, wind, model mismatch, GNSS profile.
+# Two delivery flights that differ in every kind of axis: seed, wind and turbulence, sensor noise, model
+# mismatch, GNSS profile, a timed fault (motor 1 at 85 % from 10 s into the mission).
 REAL_SPEC = f"""[campaign]
 name = "real"
 mission = "{ROOT / 'missions' / 'delivery.waypoints'}"
@@ -40,6 +41,13 @@ wind_speed_m_s = 3.0
 wind_from_deg = 90
 mass_err = 0.1
 inertia_err = -0.2
+turbulence_m_s = 0.5
+noise_scale = 1.5
+faults = {{name = "motor1_85", events = [{{t_s = 10, param = "SIM_ENGINE_FAIL", value = 1}},
+                                         {{t_s = 10, param = "SIM_ENGINE_MUL", value = 0.85}}]}}
+[[cases]]
+seed = 3
+faults = [{{t_s = 5, param = "SIM_GPS1_ENABLE", value = 0}}]
 """
 
 
@@ -72,13 +80,13 @@ def real_local_2(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[s
     (tmp / "real.toml").write_text(REAL_SPEC)
     spec = load_spec(tmp / "real.toml")
     summary = run_campaign(spec, tmp / "local2", "local", workers=2, show_progress=False)
-    assert summary == {**summary, "runs": 2, "ran": 2, "failed": 0}
+    assert summary == {**summary, "runs": 3, "ran": 3, "failed": 0}
     return tmp, _rows(tmp / "local2")
 
 
 def test_real_flights_deliver_and_report_every_metric(real_local_2: tuple[Path, dict[str, dict]]) -> None:
     _, rows = real_local_2
-    calm, windy = sorted(rows.values(), key=lambda r: r["seed"])
+    calm, windy, gnss_lost = sorted(rows.values(), key=lambda r: r["seed"])
     for r in (calm, windy):
         assert r["status"] == "done" and r["error"] is None, r["error"]
         assert r["delivered"] in (0, 1) and r["drop_error_m"] >= 0.0
@@ -86,6 +94,12 @@ def test_real_flights_deliver_and_report_every_metric(real_local_2: tuple[Path, 
         assert 100.0 < r["consumed_mah"] < 1000.0 and r["failsafes"] == 0
     assert calm["delivered"] == 1 and calm["drop_error_m"] < 0.5 and calm["peak_3d_m"] < 0.2
     assert (windy["gnss"], windy["wind_speed_m_s"], windy["mass_err"]) == ("standard", 3.0, 0.1)
+    assert (windy["turbulence_m_s"], windy["noise_scale"], windy["faults"]) == (0.5, 1.5, "motor1_85")
+    assert calm["faults"] == "none"
+    # The receiver cut 5 s into the mission (climbing to the pick-up): the position failsafe lands it where
+    # it is, on the baro for height (RTK GNSS was the height source), a metre or two from its path.
+    assert gnss_lost["status"] == "done" and gnss_lost["failsafes"] >= 2 and gnss_lost["delivered"] == 0
+    assert gnss_lost["sim_time_s"] < 40.0 and gnss_lost["peak_3d_m"] < 3.0
     # The axes reached the flight: a standard (metre-class) receiver, wind and a wrong model track worse.
     assert windy["rms_3d_m"] > 5 * calm["rms_3d_m"]
 

@@ -70,3 +70,60 @@ def test_bad_guided_commands_are_refused_with_reasons(hovering):
     with pytest.raises(CommandError, match="no waypoints"):
         c.fly_waypoints([])
     assert c.flying and c.armed
+
+
+def _gnss_loss_flight(action: int) -> tuple[Simulation, dict]:
+    """Fly east at 3 m/s in GUIDED, cut the GNSS receiver (SIM_GPS1_ENABLE 0) 2 s into the leg."""
+    sim = Simulation(SimConfig(sensors=True, seed=8))
+    c = sim.fcu
+    c.params.set("FS_EKF_ACTION", action)
+    sim.run_until(lambda: c.health().arm_ready, 20.0)
+    c.arm()
+    c.takeoff(5.0)
+    sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 30.0)
+    start = sim.physics.truth().pos_ned_m
+    c.fly_waypoints([Waypoint((start[0], start[1] + 40.0, start[2]))], 3.0)
+    sim.run_for(2.0)
+    cut = sim.physics.truth().pos_ned_m
+    c.params.set("SIM_GPS1_ENABLE", 0)
+    worst = [0.0]
+    sim.observers.append(lambda s: worst.__setitem__(0, max(worst[0], math.dist(s.physics.truth().pos_ned_m[:2],
+                                                                                 cut[:2]))))
+    return sim, {"cut": cut, "worst": worst}
+
+
+def test_gnss_loss_in_flight_lands_level_without_a_fly_away():
+    sim, info = _gnss_loss_flight(action=1)
+    c = sim.fcu
+    try:
+        sim.run_until(lambda: isinstance(c.mode, LandMode), 3.0)  # the flags drop 1 s after the last fix
+        texts = [t for _, t in c.statustext]
+        assert "EKF failsafe: position lost" in texts and "Failsafe: LAND" in texts
+        assert not c.position_ok
+        sim.run_until(lambda: not c.armed, 14.0)  # 5 m at LAND_SPEED 0.5 m/s, then the land detector's 1 s
+        truth = sim.physics.truth()
+        assert truth.pos_ned_m[2] > -sim.physics.rest_height_m - 0.2  # on the ground
+        # It was doing 3 m/s east when the fixes stopped: 3 m before the loss is declared (1 s), about as far
+        # again braking on its dead-reckoned velocity, then down; without the failsafe it chased the leg's
+        # end on a frozen position and was 1 km away a minute later (measured: 7.3 m here).
+        assert info["worst"][0] < 10.0
+        assert {n: st.last_error for n, st in c.scheduler.stats().items() if st.errors} == {}
+    finally:
+        sim.close()
+
+
+def test_gnss_loss_with_fs_ekf_action_0_only_reports_and_position_modes_are_refused():
+    sim, _ = _gnss_loss_flight(action=0)
+    c = sim.fcu
+    try:
+        sim.run_until(lambda: "EKF failsafe: position lost" in [t for _, t in c.statustext], 3.0)
+        assert c.modes.number == 4  # still GUIDED: report only, as the user asked
+        with pytest.raises(CommandError):
+            c.set_mode(5)  # LOITER needs a position
+        c.set_mode(9)  # LAND needs none
+        assert isinstance(c.mode, LandMode)
+        c.params.set("SIM_GPS1_ENABLE", 1)
+        sim.run_until(lambda: "EKF failsafe cleared: position back" in [t for _, t in c.statustext], 10.0)
+        assert c.position_ok
+    finally:
+        sim.close()

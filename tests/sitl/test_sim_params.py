@@ -63,6 +63,7 @@ def test_a_gps_glitch_in_degrees_moves_the_fix_by_its_metres_and_disable_cuts_it
     sim, reg = hovering, hovering.fcu.params
     faults = sim.hal.faults
     seen = _spy(faults, "gnss")
+    reg.set("FS_EKF_ACTION", 0)  # keep hovering through the second without fixes (tests/sitl/test_faults.py lands)
     try:
         reg.set("SIM_GPS_GLITCH_X", 1e-4)  # the older spelling: 1e-4 deg of latitude ≈ 11.1 m north
         reg.set("SIM_GPS1_GLTCH_Z", 2.0)  # 2 m up
@@ -82,6 +83,7 @@ def test_a_gps_glitch_in_degrees_moves_the_fix_by_its_metres_and_disable_cuts_it
         reg.set("SIM_GPS1_GLTCH_X", 0.0)
         reg.set("SIM_GPS1_GLTCH_Z", 0.0)
         sim.run_for(3.0)  # the estimator takes the fixes back
+        reg.set("FS_EKF_ACTION", 1)
 
 
 def test_imu_bias_and_failure_reach_the_fcu_and_the_estimator_failsafe_is_not_needed_for_a_bias(hovering):

@@ -9,7 +9,6 @@ from fcu.modes.base import (
     AUTO,
     BRAKE,
     GUIDED,
-    LAND,
     LOITER,
     MODE_TABLE,
     RTL,
@@ -19,7 +18,7 @@ from fcu.modes.base import (
     next_mode,
 )
 
-POSITION_MODES = {AUTO, GUIDED, LOITER, RTL, LAND, BRAKE}
+POSITION_MODES = {AUTO, GUIDED, LOITER, RTL, BRAKE}  # LAND lands without a position too (ArduCopter)
 PILOT_MODES = {STABILIZE, ALT_HOLD}
 ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER, BRAKE}  # BRAKE: MAVSDK arms from it
 NUMBERS = [*sorted(MODE_TABLE), 1, 7, 99]  # 1 (ACRO) and 7 (SPORT) are not built; 99 is no mode

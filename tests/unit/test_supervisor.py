@@ -95,6 +95,24 @@ def test_estimate_lost_then_recovered_then_lost_until_the_blind_time_out():
     assert ev == (Event.BLIND_TIMEOUT,) and st.phase == Phase.DISARMED
 
 
+def test_position_lost_and_back_are_raised_once_each_in_flight_only():
+    st = SupervisorState(Phase.FLYING)
+    st, ev = supervise(st, inputs(0)._replace(position_ok=False), PARAMS)
+    assert ev == (Event.POSITION_LOST,) and st.phase == Phase.FLYING and st.position_lost
+    st, ev = supervise(st, inputs(10_000)._replace(position_ok=False), PARAMS)
+    assert ev == ()  # once, not every tick
+    st, ev = supervise(st, inputs(20_000), PARAMS)
+    assert ev == (Event.POSITION_OK,) and not st.position_lost
+    # Without an attitude estimate the estimate failsafe answers, not this one.
+    _, ev = supervise(SupervisorState(Phase.FLYING), inputs(0, usable=False)._replace(position_ok=False), PARAMS)
+    assert ev == (Event.ESTIMATE_LOST,)
+    # On the ground nothing is raised; disarming forgets a loss.
+    st3, ev = supervise(SupervisorState(Phase.GROUND), inputs(0)._replace(position_ok=False), PARAMS)
+    assert ev == () and not st3.position_lost
+    st4, _ = supervise(SupervisorState(Phase.DISARMED, position_lost=True), inputs(0), PARAMS)
+    assert not st4.position_lost
+
+
 def test_auto_disarm_only_when_idle_and_only_after_disarm_delay():
     st = SupervisorState(Phase.GROUND, armed_us=0)
     delay = round(PARAMS.disarm_delay * 1e6)
