@@ -37,6 +37,7 @@ from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import EKF_CONST_POS_MODE, EKF_POS_HORIZ_ABS, Estimator, EstimatorHealth
 from fcu.estimation.truth import TruthEstimator
+from fcu.failsafe import Action, FailsafeInputs, FailsafeMonitor, FailsafeParams, Trigger, fence_breach
 from fcu.geo import GeoPoint, geo_to_ned, ned_to_geo
 from fcu.geometry import quat_to_euler
 from fcu.log import FlightLog
@@ -54,10 +55,13 @@ from fcu.mission.store import MissionStore
 from fcu.modes.auto import AutoMode, AutoParams
 from fcu.modes.base import (
     ALT_HOLD,
+    AUTO,
+    BRAKE,
     GUIDED,
     LAND,
     MODE_NAMES,
     MODE_TABLE,
+    RTL,
     ManualSetpoint,
     ModeChange,
     ModeConditions,
@@ -151,6 +155,7 @@ class Copter:
         self.ekf_params = reg.add_group(EkfParams(), "State estimator (EK3)")
         self.arm_params = reg.add_group(ArmParams(), "Robotic arm, the manipulator (ARM)")
         self.grip_params = reg.add_group(GripperParams(), "Gripper (GRIP)")
+        self.fs_params = reg.add_group(FailsafeParams(), "Failsafes: ground station, battery, geofence")
         groups = [reg.add_group(group, title) for title, group in mavlink_param_groups(hal.link_channels())]
         self.mav_params, self.stream_rates = groups[0], groups[1:]
         board_groups = getattr(hal, "param_groups", None)
@@ -191,6 +196,7 @@ class Copter:
         initial = self.sys.initial_mode if any(m.number == self.sys.initial_mode for m in modes) else GUIDED
         self.modes = ModeManager(modes, initial)
         self.sup_state = SupervisorState()
+        self.failsafe = FailsafeMonitor(self.fs_params)
         self.position_ok = False  # the estimate has a horizontal position (refreshed by the supervisor task)
         self.velocity_ok = False  # ... and a measured or dead-reckoned velocity
         self.rc = RcInput()
@@ -233,6 +239,7 @@ class Copter:
             Task("gripper", self._task_gripper, 50, 20),
             # housekeeping
             Task("battery", self._task_battery, 10, 20),
+            Task("failsafe", self._task_failsafe, 10, 30),
             Task("logger", self._task_logger, 50, 40),
             Task("param_save", self._task_param_save, 1, 2000),
             # the ground-station side: time-outs, deferred acknowledgements, progress; then what is due out
@@ -296,6 +303,7 @@ class Copter:
         self.log.declare("MOT", ("m1", "m2", "m3", "m4", "sat"))
         self.log.declare("BAT", ("volt", "curr", "mah"))
         self.log.declare("MODE", ("mode", "armed", "flying"))
+        self.log.declare("FS", ("kind", "action"))  # a failsafe triggered or cleared (fcu/failsafe.py)
         self.log.declare("ARM", ("mode", "q1", "q2", "q3", "q4", "ref1", "ref2", "ref3", "ref4", "payload_kg",
                                  "grip_state"))
 
@@ -580,6 +588,61 @@ class Copter:
         if b is not None:
             self.battery = b
 
+    def _rel_home(self) -> Vec3 | None:
+        """The estimated position relative to home (NED, m), or None without home or position."""
+        h = self.home_ned_m
+        if h is None or not self.position_ok:
+            return None
+        p = self.est.pos_ned_m
+        return (p[0] - h[0], p[1] - h[1], p[2] - h[2])
+
+    def _task_failsafe(self) -> None:
+        """The GCS, battery and geofence failsafes (fcu/failsafe.py): a STATUSTEXT and the action for each."""
+        fs = self.fs_params
+        self.rtl.max_alt_m = fs.fence_alt_max - fs.fence_margin if fs.fence_enable and fs.fence_type & 1 else None
+        b = self.battery
+        inp = FailsafeInputs(self.hal.now_us(), self.armed, self.flying, self.gcs.gcs_heartbeat_us,
+                             None if b is None else b.voltage_v, None if b is None else b.consumed_mah,
+                             self._rel_home())
+        for trig in self.failsafe.update(inp):
+            cleared = trig.kind.endswith("cleared")
+            self.send_statustext(trig.text, SEV_WARNING if cleared else SEV_CRITICAL)
+            self.log.write("FS", (inp.now_us, trig.kind, trig.action.value))
+            if not cleared:
+                self._failsafe_action(trig)
+
+    def _failsafe_action(self, trig: Trigger) -> None:
+        """Turn a failsafe's action into a mode (or a disarm), as ArduCopter does."""
+        act = trig.action
+        if act == Action.NONE:
+            return
+        if act == Action.TERMINATE:
+            self.disarm(f"{trig.kind} failsafe: terminate", force=True)
+            return
+        if not self.flying:  # armed on the ground: ArduCopter disarms
+            if self.armed:
+                self.disarm(f"{trig.kind} failsafe")
+            return
+        if trig.kind == "gcs" and self.fs_params.options & 8 and self.modes.number == AUTO:
+            self.send_statustext("GCS failsafe: continuing the mission (FS_OPTIONS)", SEV_WARNING)
+            return
+        if self.modes.is_landing:  # a landing is never turned into something else
+            return
+        if act == Action.RTL and self.home_ned_m is not None and self.position_ok:
+            target = RTL
+        elif act == Action.BRAKE and self.position_ok and BRAKE in self.modes.modes:
+            target = BRAKE
+        else:
+            target = LAND
+        if self.modes.number != target:
+            self.modes.force(target, self.mode_context())
+            self._log_mode()
+        self.send_statustext(f"Failsafe: {MODE_NAMES[target]}", SEV_WARNING)
+
+    def reset_battery(self) -> None:
+        """MAV_CMD_BATTERY_RESET: the battery counts as full from now (remaining capacity and its failsafe)."""
+        self.failsafe.reset_battery(None if self.battery is None else self.battery.consumed_mah)
+
     def _task_logger(self) -> None:
         now = self.hal.now_us()
         r, e = self.ref, self.est
@@ -612,9 +675,29 @@ class Copter:
         h = self.estimator.health() if health is None else health
         manip_ok, manip_reason = self.payload.interlock("PreArm")
         mode = self.modes.current
-        return arming_checks(ArmingInputs(h.arm_ready, h.reason, self.est.valid, self.mot.pwm_min, self.mot.pwm_max,
-                                          MODE_TABLE[mode.number].allows_arming, mode.name, manip_ok,
-                                          manip_reason.removeprefix("PreArm: ")))
+        ok, reason = arming_checks(ArmingInputs(h.arm_ready, h.reason, self.est.valid, self.mot.pwm_min,
+                                                self.mot.pwm_max, MODE_TABLE[mode.number].allows_arming, mode.name,
+                                                manip_ok, manip_reason.removeprefix("PreArm: ")))
+        if ok:
+            ok, reason = self._failsafe_prearm()
+        return ok, reason
+
+    def _failsafe_prearm(self) -> tuple[bool, str]:
+        """Pre-arm checks of the failsafes: battery above its thresholds, inside the fence by its margin."""
+        fs, b = self.fs_params, self.battery
+        if self.failsafe.batt_level:
+            return False, "PreArm: battery failsafe on (MAV_CMD_BATTERY_RESET after a change)"
+        if b is not None:
+            for name, limit in (("BATT_CRT_VOLT", fs.batt_crt_volt), ("BATT_LOW_VOLT", fs.batt_low_volt)):
+                if limit > 0 and b.voltage_v < limit:
+                    return False, f"PreArm: battery {b.voltage_v:.1f} V below {name} {limit:g} V"
+        if fs.fence_enable:
+            if self.home_ned_m is None or not self.position_ok:
+                return False, "PreArm: fence needs a position and home"
+            why = fence_breach(fs, self._rel_home() or (0.0, 0.0, 0.0), fs.fence_margin)
+            if why is not None:
+                return False, f"PreArm: outside the fence: {why}"
+        return True, ""
 
     def arm(self, force: bool = False) -> None:
         """Arm (motors to ground idle) after the pre-arm checks; raises CommandError with the reason.

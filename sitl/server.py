@@ -593,13 +593,22 @@ class SitlOptions:
 
 def sitl_defaults(hal: SimHal, gnss_profile: str) -> dict[str, float]:
     """The SITL's defaults file: the frame's mass properties, and what a user sets for the sensors
-    fitted (the magnetic declination; GNSS as the height source with an RTK receiver), as
+    fitted (the magnetic declination; GNSS as the height source with an RTK receiver; the battery
+    monitor's capacity and failsafe thresholds), as
     ``sitl.scenarios.configure_estimator`` does for scripted flights. Stored parameters win."""
     from sitl.frame_params import frame_defaults
 
     params = frame_defaults(hal.physics)
     if hal.sensors is not None:
         params["COMPASS_DEC"] = math.radians(hal.sensors.config.mag.declination)
+        # The battery monitor of the simulated pack (12S, two TB60s): its capacity, and the thresholds a
+        # user sets for it: low at 3.7 V a cell, critical at 3.5 V (held BATT_LOW_TIMER), RTL then LAND.
+        batt = hal.sensors.config.battery
+        params["BATT_CAPACITY"] = round(batt.capacity_ah * 1000.0)
+        params["BATT_LOW_VOLT"] = 44.4
+        params["BATT_CRT_VOLT"] = 42.0
+        params["BATT_FS_LOW_ACT"] = 2
+        params["BATT_FS_CRT_ACT"] = 1
         if gnss_profile == "rtk":
             params["EK3_SRC1_POSZ"] = 3  # GPS (ArduPilot numbering)
     return params

@@ -131,6 +131,7 @@ class CommandHandler:
             MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._request_capabilities,
             MAV.MAV_CMD_PREFLIGHT_STORAGE: self._preflight_storage,
             MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self._reboot,
+            MAV.MAV_CMD_BATTERY_RESET: self._battery_reset,
             mi.MANIP_REACH: self._manip_reach,
             mi.MANIP_STOW: self._manip_stow,
         }
@@ -391,6 +392,18 @@ class CommandHandler:
                 raise CommandRefusedError(FAILED, "Home: no GNSS origin")
             self.v.set_home(p)
         self.streams.request_once(MAV.MAVLINK_MSG_ID_HOME_POSITION)
+        return ACCEPTED
+
+    def _battery_reset(self, ch: Channel, cmd: Command) -> int:
+        """MAV_CMD_BATTERY_RESET: param1 the bitmask of batteries (bit 0: ours), param2 the charge in % (only
+        100, a full battery, is accepted: the vehicle integrates what it draws, it cannot be told a level)."""
+        self._finite(cmd.p1, cmd.p2)
+        if not round(cmd.p1) & 1:
+            raise CommandRefusedError(DENIED, "Battery reset: no such battery")
+        if round(cmd.p2) != 100:
+            raise CommandRefusedError(DENIED, "Battery reset: only to 100 %")
+        self.v.reset_battery()
+        self.statustext(MAV.MAV_SEVERITY_INFO, "Battery reset: full")
         return ACCEPTED
 
     def _set_message_interval(self, ch: Channel, cmd: Command) -> int:

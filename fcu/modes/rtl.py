@@ -58,6 +58,9 @@ class RtlMode:
         self._traj: Trajectory | None = None
         self._hold = hold_setpoint(0, (0.0, 0.0, 0.0), 0.0)
         self._stage_us = 0
+        # Highest return altitude above home (m), when a geofence caps it (ArduCopter keeps RTL
+        # below FENCE_ALT_MAX less FENCE_MARGIN); None: no cap. Set by the vehicle.
+        self.max_alt_m: float | None = None
 
     @property
     def is_landing(self) -> bool:
@@ -90,6 +93,8 @@ class RtlMode:
             here = self._hold.pos_ned_m
             alt_now = home[2] - here[2]
             ret_alt = max(self.params.alt * 0.01, alt_now + self.params.climb_min * 0.01)
+            if self.max_alt_m is not None:
+                ret_alt = min(ret_alt, self.max_alt_m)
             d_ret = home[2] - ret_alt
             yaw = self._hold.yaw_rad
             wps = [Waypoint((here[0], here[1], d_ret), yaw), Waypoint((home[0], home[1], d_ret), yaw)]

@@ -1,0 +1,229 @@
+"""The failsafes that answer a lost ground station, a low battery and a geofence breach (ArduCopter's).
+
+Parameters keep ArduCopter's names, units, values and (where they fit this vehicle) defaults:
+
+- ground station: ``FS_GCS_ENABLE``, ``FS_GCS_TIMEOUT``, with ``SYSID_MYGCS`` naming whose heartbeat
+  counts (fcu/gcs.py); armed only once such a heartbeat has been seen, as ArduCopter's;
+- battery: ``BATT_LOW_VOLT``, ``BATT_CRT_VOLT`` (the voltage must stay below for ``BATT_LOW_TIMER``:
+  a sag during a climb is not a failsafe; ArduCopter does the same with the raw voltage),
+  ``BATT_LOW_MAH``, ``BATT_CRT_MAH`` (remaining capacity of ``BATT_CAPACITY``, at once),
+  ``BATT_FS_LOW_ACT``, ``BATT_FS_CRT_ACT``; critical is checked before low, and each level acts once;
+- geofence: ``FENCE_ENABLE``, ``FENCE_TYPE`` (1 maximum altitude, 2 circle about home; polygons are
+  not built), ``FENCE_RADIUS``, ``FENCE_ALT_MAX``, ``FENCE_MARGIN``, ``FENCE_ACTION``. A breach acts
+  once; the fence re-arms when the vehicle is back inside by ``FENCE_MARGIN``.
+
+:class:`FailsafeMonitor` is pure bookkeeping: each update takes the vehicle's view and returns the
+failsafes that have just triggered, with the action asked for; the vehicle (fcu/copter.py) turns an
+action into a mode (RTL needs home and a position, else LAND; BRAKE needs a position, else LAND) and
+never turns a landing into something else.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import NamedTuple
+
+from fcu.params import param
+
+US_PER_S = 1_000_000
+
+
+class Action(Enum):
+    NONE = "none"
+    LAND = "LAND"
+    RTL = "RTL"
+    BRAKE = "BRAKE"  # BRAKE, or LAND without a position
+    TERMINATE = "terminate"  # motors off at once
+
+
+_GCS_ACTIONS = {0: Action.NONE, 1: Action.RTL, 3: Action.RTL, 4: Action.LAND, 5: Action.LAND, 6: Action.RTL,
+                7: Action.BRAKE}
+_BATT_ACTIONS = {0: Action.NONE, 1: Action.LAND, 2: Action.RTL, 3: Action.RTL, 4: Action.LAND, 5: Action.TERMINATE,
+                 6: Action.RTL, 7: Action.BRAKE}
+_FENCE_ACTIONS = {0: Action.NONE, 1: Action.RTL, 2: Action.LAND, 4: Action.BRAKE}
+FS_OPT_CONTINUE_LANDING = 4  # FS_OPTIONS bit 2: continue a landing on any failsafe
+FS_OPT_CONTINUE_AUTO_GCS = 8  # FS_OPTIONS bit 3: continue AUTO on a GCS failsafe
+FENCE_ALT = 1
+FENCE_CIRCLE = 2
+
+
+@dataclass
+class FailsafeParams:
+    """GCS, battery and geofence failsafe parameters (ArduCopter names and values)."""
+
+    gcs_enable: int = param("FS_GCS_ENABLE", 0, "", 0, 7, "Action when the ground station's heartbeat is lost "
+                            "for FS_GCS_TIMEOUT (SmartRTL is not built: its values fall back as ArduCopter's do).",
+                            integer=True, values=((0, "disabled"), (1, "RTL"), (3, "SmartRTL or RTL"),
+                                                  (4, "SmartRTL or LAND"), (5, "LAND"),
+                                                  (6, "auto DO_LAND_START or RTL"), (7, "BRAKE or LAND")))
+    gcs_timeout: float = param("FS_GCS_TIMEOUT", 5, "s", 2, 120, "Heartbeat silence that counts as a lost "
+                               "ground station.")
+    options: int = param("FS_OPTIONS", 0, "", 0, 12, "Bitmask: 4 continue a landing on any failsafe, 8 continue "
+                         "AUTO on a GCS failsafe (ArduCopter's bits 2 and 3; its others are not built).",
+                         integer=True, values=((0, "none"), (4, "continue landing"), (8, "continue AUTO on GCS FS"),
+                                               (12, "both")))
+    batt_low_volt: float = param("BATT_LOW_VOLT", 0, "V", 0, 100, "Low-battery voltage (0: no voltage check); "
+                                 "the voltage must stay below it for BATT_LOW_TIMER.")
+    batt_crt_volt: float = param("BATT_CRT_VOLT", 0, "V", 0, 100, "Critical-battery voltage (0: no check).")
+    batt_low_mah: float = param("BATT_LOW_MAH", 0, "mAh", 0, 1e6, "Low-battery remaining capacity (0: no check).")
+    batt_crt_mah: float = param("BATT_CRT_MAH", 0, "mAh", 0, 1e6, "Critical-battery remaining capacity "
+                                "(0: no check).")
+    batt_capacity: float = param("BATT_CAPACITY", 0, "mAh", 0, 1e6, "Capacity of the battery, for the "
+                                 "remaining-capacity checks and the remaining percentage (0: unknown).")
+    batt_low_timer: float = param("BATT_LOW_TIMER", 10, "s", 0, 120, "How long the voltage must stay below a "
+                                  "threshold before the failsafe (0 disables the voltage checks, as ArduPilot's).")
+    batt_fs_low_act: int = param("BATT_FS_LOW_ACT", 0, "", 0, 7, "Action at low battery.", integer=True,
+                                 values=((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"),
+                                         (4, "SmartRTL or LAND"), (5, "terminate"), (6, "auto DO_LAND_START or RTL"),
+                                         (7, "BRAKE or LAND")))
+    batt_fs_crt_act: int = param("BATT_FS_CRT_ACT", 0, "", 0, 7, "Action at critical battery.", integer=True,
+                                 values=((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"),
+                                         (4, "SmartRTL or LAND"), (5, "terminate"), (6, "auto DO_LAND_START or RTL"),
+                                         (7, "BRAKE or LAND")))
+    fence_enable: int = param("FENCE_ENABLE", 0, "", 0, 1, "Geofence on.", integer=True,
+                              values=((0, "off"), (1, "on")))
+    fence_type: int = param("FENCE_TYPE", 3, "", 1, 3, "Bitmask: 1 maximum altitude, 2 circle about home "
+                            "(ArduCopter's 4, polygons, and 8, minimum altitude, are not built).", integer=True,
+                            values=((1, "altitude"), (2, "circle"), (3, "altitude and circle")))
+    fence_radius: float = param("FENCE_RADIUS", 300, "m", 30, 10000, "Radius of the circular fence about home.")
+    fence_alt_max: float = param("FENCE_ALT_MAX", 100, "m", 10, 1000, "Maximum altitude above home.")
+    fence_margin: float = param("FENCE_MARGIN", 2, "m", 1, 10, "Distance inside the fence that counts as back "
+                                "inside after a breach, and inside which arming is allowed.")
+    fence_action: int = param("FENCE_ACTION", 1, "", 0, 4, "Action at a breach.", integer=True,
+                              values=((0, "report only"), (1, "RTL or LAND"), (2, "LAND"), (4, "BRAKE or LAND")))
+
+
+class FailsafeInputs(NamedTuple):
+    """One update's view: time (µs), armed, flying, the last GCS heartbeat (µs, None: never), the battery
+    (V, mAh drawn; None: no monitor), the position relative to home (NED m; None: no home or position)."""
+
+    now_us: int
+    armed: bool
+    flying: bool
+    gcs_heartbeat_us: int | None
+    voltage_v: float | None
+    consumed_mah: float | None
+    rel_home_ned_m: tuple[float, float, float] | None
+
+
+class Trigger(NamedTuple):
+    """A failsafe that has just triggered: which (``"gcs"``, ``"battery low"``, ``"battery critical"``,
+    ``"fence"``), the action asked for, and the words for the STATUSTEXT."""
+
+    kind: str
+    action: Action
+    text: str
+
+
+def fence_breach(p: FailsafeParams, rel: tuple[float, float, float], margin_m: float = 0.0) -> str | None:
+    """Which fence ``rel`` (NED m from home) is beyond, ``margin_m`` inside each limit, in words short enough for
+    a STATUSTEXT (50 characters with its prefix); None when inside."""
+    if p.fence_type & FENCE_ALT and -rel[2] > p.fence_alt_max - margin_m:
+        return f"altitude {-rel[2]:.1f} m > {p.fence_alt_max:g} m"
+    if p.fence_type & FENCE_CIRCLE and math.hypot(rel[0], rel[1]) > p.fence_radius - margin_m:
+        return f"{math.hypot(rel[0], rel[1]):.1f} m from home > {p.fence_radius:g} m"
+    return None
+
+
+class FailsafeMonitor:
+    """Edge-triggered GCS, battery and fence failsafes over :class:`FailsafeParams`."""
+
+    def __init__(self, params: FailsafeParams) -> None:
+        self.params = params
+        self.gcs_lost = False
+        self.batt_level = 0  # 0 fine, 1 low, 2 critical (acted on; never goes back down in flight)
+        self.fence_breached = False
+        self._low_since: int | None = None
+        self._crt_since: int | None = None
+        self._mah_offset = 0.0
+
+    def reset_battery(self, consumed_mah: float | None) -> None:
+        """MAV_CMD_BATTERY_RESET: the battery is full again from now (the charge drawn so far no longer counts)."""
+        self._mah_offset = consumed_mah or 0.0
+        self.batt_level = 0
+        self._low_since = self._crt_since = None
+
+    def consumed_mah(self, raw_mah: float | None) -> float | None:
+        return None if raw_mah is None else raw_mah - self._mah_offset
+
+    def remaining_pct(self, raw_mah: float | None) -> int:
+        """Remaining capacity, % of BATT_CAPACITY (-1: unknown), as BATTERY_STATUS reports it."""
+        cap = self.params.batt_capacity
+        used = self.consumed_mah(raw_mah)
+        if cap <= 0 or used is None:
+            return -1
+        return max(0, min(100, round(100.0 * (1.0 - used / cap))))
+
+    def update(self, inp: FailsafeInputs) -> list[Trigger]:
+        p = self.params
+        out: list[Trigger] = []
+        now = inp.now_us
+        if not inp.armed:
+            self.gcs_lost = False
+            self.fence_breached = False
+            self._low_since = self._crt_since = None
+            return out
+        # -- ground station
+        hb = inp.gcs_heartbeat_us
+        if p.gcs_enable and hb is not None:
+            silent = now - hb > p.gcs_timeout * US_PER_S
+            if silent and not self.gcs_lost:
+                self.gcs_lost = True
+                out.append(Trigger("gcs", _GCS_ACTIONS.get(p.gcs_enable, Action.RTL),
+                                   f"GCS failsafe: no heartbeat for {p.gcs_timeout:g} s"))
+            elif not silent and self.gcs_lost:
+                self.gcs_lost = False
+                out.append(Trigger("gcs cleared", Action.NONE, "GCS failsafe cleared"))
+        # -- battery
+        level = self._battery_level(inp)
+        if level > self.batt_level:
+            self.batt_level = level
+            kind = "battery critical" if level == 2 else "battery low"
+            act = _BATT_ACTIONS.get(p.batt_fs_crt_act if level == 2 else p.batt_fs_low_act, Action.NONE)
+            out.append(Trigger(kind, act, f"Battery failsafe: {kind.split()[1]} ({self._why})"))
+        # -- fence
+        if p.fence_enable and inp.rel_home_ned_m is not None and inp.flying:
+            if not self.fence_breached:
+                why = fence_breach(p, inp.rel_home_ned_m)
+                if why is not None:
+                    self.fence_breached = True
+                    out.append(Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL),
+                                       f"Fence breach: {why}"))
+            elif fence_breach(p, inp.rel_home_ned_m, p.fence_margin) is None:
+                self.fence_breached = False
+                out.append(Trigger("fence cleared", Action.NONE, "Fence breach cleared"))
+        return out
+
+    def _battery_level(self, inp: FailsafeInputs) -> int:
+        p = self.params
+        now = inp.now_us
+        v = inp.voltage_v
+        used = self.consumed_mah(inp.consumed_mah)
+        remaining = p.batt_capacity - used if used is not None and p.batt_capacity > 0 else None
+        self._why = ""
+        timer_us = p.batt_low_timer * US_PER_S
+        voltage_checks = v is not None and p.batt_low_timer > 0
+        # critical first
+        if voltage_checks and p.batt_crt_volt > 0 and v < p.batt_crt_volt:
+            self._crt_since = now if self._crt_since is None else self._crt_since
+            if now - self._crt_since > timer_us:
+                self._why = f"{v:.1f} V below {p.batt_crt_volt:g} V"
+                return 2
+        else:
+            self._crt_since = None
+        if remaining is not None and p.batt_crt_mah > 0 and remaining < p.batt_crt_mah:
+            self._why = f"{remaining:.0f} mAh left, below {p.batt_crt_mah:g}"
+            return 2
+        if voltage_checks and p.batt_low_volt > 0 and v < p.batt_low_volt:
+            self._low_since = now if self._low_since is None else self._low_since
+            if now - self._low_since > timer_us:
+                self._why = f"{v:.1f} V below {p.batt_low_volt:g} V"
+                return 1
+        else:
+            self._low_since = None
+        if remaining is not None and p.batt_low_mah > 0 and remaining < p.batt_low_mah:
+            self._why = f"{remaining:.0f} mAh left, below {p.batt_low_mah:g}"
+            return 1
+        return 0
