@@ -198,7 +198,7 @@ class GcsServices:
             manip_mode=-1 if manip is None else int(manip.status.mode),
             manip_stowed=v.payload.manip_stowed, payload_kg=v.payload.mass_kg,
             sensors_present=SENSORS_PRESENT, sensors_enabled=SENSORS_PRESENT, sensors_health=health,
-            boot_us=v.boot_us)
+            boot_us=v.boot_us, truth=v.hal.truth_state())
         self._status_us = now
         return self._status
 
@@ -213,9 +213,9 @@ class GcsServices:
             h &= ~S.MAV_SYS_STATUS_SENSOR_GPS
         if v.battery is None:
             h &= ~S.MAV_SYS_STATUS_SENSOR_BATTERY
-        # No fence, so none is breached: ArduPilot reports GEOFENCE healthy whenever no fence has failed
-        # (MAVProxy's fence module reads a missing bit as a breach).
-        return h | S.MAV_SYS_STATUS_GEOFENCE
+        # GEOFENCE healthy unless the fence is breached, as ArduPilot (MAVProxy's fence module reads a
+        # missing bit as a breach).
+        return h if v.failsafe.fence_breached else h | S.MAV_SYS_STATUS_GEOFENCE
 
 
 __all__ = ["GcsServices"]

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 from fcu.estimation.interface import EstimatorHealth
 from fcu.geo import GeoPoint
-from fcu.messages import BatterySample, GnssSample, Quat, Vec3
+from fcu.messages import BatterySample, GnssSample, Quat, Vec3, VehicleState
 
 # MAV_SEVERITY (MAVLink common.xml)
 SEV_EMERGENCY, SEV_ALERT, SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO, SEV_DEBUG = range(8)
@@ -113,3 +113,4 @@ class VehicleStatus(NamedTuple):
     sensors_enabled: int
     sensors_health: int
     boot_us: int = 0
+    truth: VehicleState | None = None  # the simulator's true state (SIMSTATE); None on a board

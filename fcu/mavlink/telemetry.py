@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from fcu.geo import GeoPoint, ned_to_geo
-from fcu.geometry import is_finite3, quat_to_euler
+from fcu.geometry import is_finite3, quat_rotate_inv, quat_to_euler
 from fcu.mavlink.link import Channel, GcsLink
 from fcu.mavlink.link import mavlink as mav
 from fcu.status import STATUSTEXT_MAX_CHARS, StatusTextQueue, VehicleStatus
@@ -204,6 +204,26 @@ def encode_attitude(status: VehicleStatus, ch: Channel) -> Message:
         roll = pitch = yaw = math.nan
     p, q, r = (_float(w) for w in status.rate_frd_rad_s)
     return ch.mav.attitude_encode(_time_boot_ms(status), _float(roll), _float(pitch), _float(yaw), p, q, r)
+
+
+def encode_simstate(status: VehicleStatus, ch: Channel) -> Message | None:
+    """SIMSTATE (ArduPilot's SITL message): the simulator's true attitude (rad), the specific force the
+    accelerometer would read (m/s², body FRD), the body rates (rad/s) and the position (degE7); none
+    without a simulator, as on a board."""
+    t = status.truth
+    if t is None or status.origin is None:
+        return None
+    try:
+        roll, pitch, yaw = quat_to_euler(t.att_q)
+        a = t.accel_ned_m_s2
+        f = quat_rotate_inv(t.att_q, (a[0], a[1], a[2] - 9.80665))
+    except (TypeError, ValueError, IndexError):
+        return None
+    point = _geo(status.origin, t.pos_ned_m)
+    lat, lon = (0, 0) if point is None else (_deg_e7(point.lat_deg), _deg_e7(point.lon_deg))
+    p, q, r = (_float(w) for w in t.rate_frd_rad_s)
+    return ch.mav.simstate_encode(_float(roll), _float(pitch), _float(yaw), _float(f[0]), _float(f[1]),
+                                  _float(f[2]), p, q, r, lat, lon)
 
 
 def encode_attitude_quaternion(status: VehicleStatus, ch: Channel) -> Message:
@@ -393,7 +413,8 @@ def encode_autopilot_version(status: VehicleStatus, ch: Channel, capabilities: i
 ID = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION",
     "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW", "MISSION_CURRENT", "GPS_GLOBAL_ORIGIN",
-    "VFR_HUD", "AUTOPILOT_VERSION", "BATTERY_STATUS", "EKF_STATUS_REPORT", "HOME_POSITION", "EXTENDED_SYS_STATE")}
+    "VFR_HUD", "AUTOPILOT_VERSION", "BATTERY_STATUS", "EKF_STATUS_REPORT", "HOME_POSITION", "EXTENDED_SYS_STATE",
+    "SIMSTATE")}
 
 # ArduCopter's stream groups (GCS_MAVLink_Parameters.cpp), as far as this vehicle has the
 # messages. Not in any group, as in ArduPilot: HOME_POSITION and GPS_GLOBAL_ORIGIN (sent
@@ -404,7 +425,7 @@ STREAM_GROUPS: dict[str, tuple[int, ...]] = {
     "EXTENDED_STATUS": (ID["SYS_STATUS"], ID["MISSION_CURRENT"], ID["GPS_RAW_INT"]),
     "RC_CHANNELS": (ID["SERVO_OUTPUT_RAW"],),
     "POSITION": (ID["GLOBAL_POSITION_INT"], ID["LOCAL_POSITION_NED"]),
-    "EXTRA1": (ID["ATTITUDE"],),
+    "EXTRA1": (ID["ATTITUDE"], ID["SIMSTATE"]),  # SIMSTATE only from a simulator, as ArduCopter's EXTRA1
     "EXTRA2": (ID["VFR_HUD"],),
     "EXTRA3": (ID["SYSTEM_TIME"], ID["BATTERY_STATUS"], ID["EKF_STATUS_REPORT"]),
 }
@@ -493,6 +514,7 @@ class StreamScheduler:
             ID["EKF_STATUS_REPORT"]: encode_ekf_status_report,
             ID["HOME_POSITION"]: encode_home_position,
             ID["EXTENDED_SYS_STATE"]: encode_extended_sys_state,
+            ID["SIMSTATE"]: encode_simstate,
         }
         self._channels: dict[int, _ChannelSchedule] = {}
         self._earliest_us = 0  # the earliest next_due of any channel (due() is one compare)
