@@ -15,6 +15,7 @@ import math
 
 from fcu.estimation.interface import Estimator, SensorInputs
 from fcu.messages import BaroSample, GnssSample, MagSample, VehicleState
+from fcu.vibration import VibrationMonitor
 
 ESTIMATE_STALE_US = 100_000  # an estimate older than this is not flown on
 _Z3 = (0.0, 0.0, 0.0)
@@ -36,6 +37,7 @@ class Ahrs:
         self._baro: BaroSample | None = None
         self._mag: MagSample | None = None
         self._tick_us: int | None = None
+        self.vibration = VibrationMonitor()  # VIBRATION's levels and clip count (fcu/vibration.py)
 
     def read_sensors(self) -> None:
         hal = self.hal
@@ -44,7 +46,9 @@ class Ahrs:
         p = self.period_s
         dt = (now - last) * 1e-6 if last is not None else p
         self.dt = p * 0.5 if dt < p * 0.5 else min(dt, 2.0 * p)
-        self._imu = hal.read_imu()
+        imu = self._imu = hal.read_imu()
+        if imu is not None:
+            self.vibration.update(imu)
         g = hal.read_gnss()
         if g is not None:
             self._gnss = self.gnss = g

@@ -198,7 +198,8 @@ class GcsServices:
             manip_mode=-1 if manip is None else int(manip.status.mode),
             manip_stowed=v.payload.manip_stowed, payload_kg=v.payload.mass_kg,
             sensors_present=SENSORS_PRESENT, sensors_enabled=SENSORS_PRESENT, sensors_health=health,
-            boot_us=v.boot_us, truth=v.hal.truth_state())
+            boot_us=v.boot_us, truth=v.hal.truth_state(), vibration_m_s2=v.ahrs.vibration.levels,
+            clipping=v.ahrs.vibration.clipping)
         self._status_us = now
         return self._status
 

@@ -28,12 +28,15 @@ class ImuSample(NamedTuple):
     accel_frd_m_s2: specific force (acceleration minus gravity), m/s², FRD; reads
         about (0, 0, -9.81) when level and at rest.
     dt_us: integration interval this sample covers, µs.
+    clipped: how many axes (accelerometer and gyro) were at the sensor's range in this sample, as
+        the driver reports it (0: none).
     """
 
     t_us: int
     gyro_frd_rad_s: Vec3
     accel_frd_m_s2: Vec3
     dt_us: int
+    clipped: int = 0
 
 
 class GnssSample(NamedTuple):

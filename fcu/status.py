@@ -114,3 +114,5 @@ class VehicleStatus(NamedTuple):
     sensors_health: int
     boot_us: int = 0
     truth: VehicleState | None = None  # the simulator's true state (SIMSTATE); None on a board
+    vibration_m_s2: Vec3 = (0.0, 0.0, 0.0)  # VIBRATION's levels, per FRD axis
+    clipping: int = 0  # IMU axes found at their range since boot

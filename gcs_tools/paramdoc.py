@@ -25,10 +25,11 @@ class _SitlParamsHal(NullHal):
 
     def param_groups(self) -> list[tuple[str, object]]:
         from sitl.faults import FaultParams, SimControlParams, sim_param_groups
+        from sitl.realism import RealismParams
         from sitl.sensors import SensorConfig
         from sitl.wind import WindParams
 
-        return sim_param_groups(SensorConfig(), WindParams(), FaultParams(), SimControlParams())
+        return sim_param_groups(SensorConfig(), WindParams(), FaultParams(), SimControlParams(), RealismParams())
 
 
 def registry() -> ParamRegistry:

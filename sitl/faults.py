@@ -90,13 +90,15 @@ class SimControlParams:
                            "fast as the computer goes.")
 
 
-def sim_param_groups(sensors: Any, wind: Any, faults: FaultParams, control: SimControlParams
+def sim_param_groups(sensors: Any, wind: Any, faults: FaultParams, control: SimControlParams, realism: Any
                      ) -> list[tuple[str, object]]:
     """The simulator's parameter groups with their titles, in the order the vehicle lists them:
     the sensor models' (``sensors``, a :class:`sitl.sensors.SensorConfig`, or None without
-    sensors), the wind's (:class:`sitl.wind.WindParams`), the faults' and the pace."""
+    sensors), the wind's (:class:`sitl.wind.WindParams`), the faults', the pace and the realism
+    models' (:class:`sitl.realism.RealismParams`)."""
     groups = list(sensors.param_groups()) if sensors is not None else []
-    return [*groups, ("SITL: wind", wind), ("SITL: fault injection", faults), ("SITL: simulation", control)]
+    return [*groups, ("SITL: wind", wind), ("SITL: fault injection", faults), ("SITL: simulation", control),
+            ("SITL: realism", realism)]
 
 
 def motor_multipliers(f: FaultParams) -> tuple[float, float, float, float]:

@@ -70,6 +70,7 @@ class SimHal:
         # Fault injection (sitl/faults.py) on the samples' way to the FCU, and the simulator's own
         # parameter groups (SIM_*), which the vehicle registers with its own: both set by the runner.
         self.faults = None
+        self.imu_realism = None  # vibration and clipping (sitl/realism.py), set by the runner
         self.sim_param_groups: list[tuple[str, object]] = []
 
     # clock
@@ -101,6 +102,8 @@ class SimHal:
         self._last_imu_us = now
         self._last_imu_vel = v
         sample = self.sensors.imu(truth, dt if dt > 0 else 2500)
+        if self.imu_realism is not None:
+            sample = self.imu_realism.apply(sample, self.physics.omega)
         return sample if self.faults is None else self.faults.imu(sample)
 
     def read_gnss(self) -> GnssSample | None:

@@ -26,6 +26,7 @@ from fcu.geometry import quat_rotate, quat_rotate_inv
 from fcu.messages import Vec3, VehicleState
 from sitl.airframe import M300, Airframe
 from sitl.frames import enu_to_ned, flu_to_frd, pb_quat_to_ned_frd
+from sitl.realism import ground_effect_factor
 from sitl.vehicle_urdf import asset_path
 
 _CULL_HYSTERESIS_M = 0.2  # switch back on 0.2 m lower than off, so hovering at the line does not toggle
@@ -98,6 +99,9 @@ class QuadPhysics:
         # Per-motor thrust multipliers (fault injection: SIM_ENGINE_MUL on SIM_ENGINE_FAIL's motors),
         # read every step; None when every motor is whole.
         self.faults = None
+        # Realism models (sitl/realism.py): thrust with the battery's voltage, ground effect; None: off.
+        self.realism = None
+        self.battery_voltage_v: float | None = None  # the pack's terminal voltage, set by the simulation
         self.external_force_enu_n: Vec3 = (0.0, 0.0, 0.0)
         self._read_state()
         self._vel_prev = self.vel_enu
@@ -142,6 +146,9 @@ class QuadPhysics:
         lag = self._lag
         pmin = af.pwm_min_us
         k_cmd = af.omega_max_rad_s / (af.pwm_max_us - pmin)
+        real = self.realism
+        if real is not None and real.mot_vref > 0.0 and self.battery_voltage_v is not None:
+            k_cmd *= max(self.battery_voltage_v, 0.0) / real.mot_vref  # the ESC's speed ceiling follows its supply
         kf = af.k_f
         om = self.omega
         pwm = self.pwm
@@ -156,6 +163,10 @@ class QuadPhysics:
         w3 = c3 + (om[3] - c3) * lag
         self.omega = [w0, w1, w2, w3]
         f0, f1, f2, f3 = kf * w0 * w0, kf * w1 * w1, kf * w2 * w2, kf * w3 * w3
+        if real is not None and real.ground_effect:
+            # the rotor discs are level with the body origin (sitl/airframe.py); the ground is z = 0
+            ge = ground_effect_factor(self.pos_enu[2])
+            f0, f1, f2, f3 = f0 * ge, f1 * ge, f2 * ge, f3 * ge
         faults = self.faults
         if faults is not None and faults.engine_fail:
             mask, mul = faults.engine_fail, faults.engine_mul

@@ -31,6 +31,7 @@ from sitl.frame_params import frame_defaults
 from sitl.frames import enu_to_ned, heading_to_enu_yaw
 from sitl.hal_sim import SimHal
 from sitl.physics import PhysicsConfig, QuadPhysics
+from sitl.realism import PRESETS, ImuRealism, RealismParams
 from sitl.wind import WindModel, WindParams
 
 # The home of missions/delivery_path1.waypoints (its item 0): lat, lon (deg), ground altitude (m AMSL).
@@ -61,6 +62,7 @@ class SimConfig:
 
 
 WIND_SEED_KEY = 0x57494E44  # mixed with the seed for the turbulence's own stream ("WIND")
+REALISM_SEED_KEY = 0x56494245  # ... and for the vibration's ("VIBE")
 
 
 def physics_for(cfg: SimConfig) -> PhysicsConfig:
@@ -126,7 +128,15 @@ class Simulation:
         if cfg.sensors:
             self.hal.faults = SensorFaults(self.fault_params, origin.lat_deg)
         self.control = SimControlParams(speedup=float(cfg.speedup or 0.0))
-        self.hal.sim_param_groups = sim_param_groups(sc, self.wind_params, self.fault_params, self.control)
+        self.realism = RealismParams()
+        self.physics.realism = self.realism
+        if cfg.sensors:
+            af = self.physics.af
+            hover = math.sqrt(self.physics.total_mass_kg() * 9.80665 / 4.0 / af.k_f)
+            self.hal.imu_realism = ImuRealism(self.realism, np.random.default_rng([cfg.seed, REALISM_SEED_KEY]),
+                                              hover)
+        self.hal.sim_param_groups = sim_param_groups(sc, self.wind_params, self.fault_params, self.control,
+                                                     self.realism)
         self.schedule = FaultSchedule()
         self.arm_sim = None
         if cfg.physics.arm:
@@ -135,6 +145,7 @@ class Simulation:
             self.fcu = copter_factory(self.hal)
         else:
             self.fcu = Copter(self.hal, defaults=frame_defaults(self.physics))
+        self.fcu.params.subscribe(self._on_param_set)
         self.fcu_period_us = 1_000_000 // MAIN_RATE_HZ
         self.next_fcu_us = 0
         self._battery_period_us = 1_000_000 // cfg.battery_rate_hz
@@ -150,6 +161,12 @@ class Simulation:
 
     def close(self) -> None:
         self.physics.close()
+
+    def _on_param_set(self, name: str, value: float) -> None:
+        """SIM_PRESET writes its set of realism parameters, through the registry (saved, sent to the GCS)."""
+        if name == "SIM_PRESET":
+            for k, v in PRESETS[int(value)].items():
+                self.fcu.params.set(k, v)
 
     def add_faults(self, events: list[FaultEvent]) -> None:
         """Schedule ``events`` (times in simulated s from boot) with those already scheduled and not yet due.
@@ -184,6 +201,7 @@ class Simulation:
             v = self.battery.voltage_v
             sample = self.battery.step(ph.t_us, self._battery_period_us * 1e-6, ph.electrical_current_a(v))
             self.hal.set_battery(sample)
+            ph.battery_voltage_v = sample.voltage_v
 
     def run_for(self, seconds: float) -> None:
         self.run_until(lambda: False, seconds, raise_on_timeout=False)

@@ -226,6 +226,13 @@ def encode_simstate(status: VehicleStatus, ch: Channel) -> Message | None:
                                   _float(f[2]), p, q, r, lat, lon)
 
 
+def encode_vibration(status: VehicleStatus, ch: Channel) -> Message:
+    """VIBRATION: the accelerometer's vibration levels (m/s², fcu/vibration.py) and the clip count of IMU 0."""
+    x, y, z = (_float(v) for v in status.vibration_m_s2)
+    clip = _int(status.clipping, 0, 2**32 - 1, 0)
+    return ch.mav.vibration_encode(status.t_us, x, y, z, clip, 0, 0)
+
+
 def encode_attitude_quaternion(status: VehicleStatus, ch: Channel) -> Message:
     """ATTITUDE_QUATERNION: the body-to-NED quaternion (w, x, y, z) and body rates."""
     w, x, y, z = (_float(c) for c in status.att_q)
@@ -414,7 +421,7 @@ ID = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "GPS_RAW_INT", "ATTITUDE", "ATTITUDE_QUATERNION",
     "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SERVO_OUTPUT_RAW", "MISSION_CURRENT", "GPS_GLOBAL_ORIGIN",
     "VFR_HUD", "AUTOPILOT_VERSION", "BATTERY_STATUS", "EKF_STATUS_REPORT", "HOME_POSITION", "EXTENDED_SYS_STATE",
-    "SIMSTATE")}
+    "SIMSTATE", "VIBRATION")}
 
 # ArduCopter's stream groups (GCS_MAVLink_Parameters.cpp), as far as this vehicle has the
 # messages. Not in any group, as in ArduPilot: HOME_POSITION and GPS_GLOBAL_ORIGIN (sent
@@ -427,7 +434,7 @@ STREAM_GROUPS: dict[str, tuple[int, ...]] = {
     "POSITION": (ID["GLOBAL_POSITION_INT"], ID["LOCAL_POSITION_NED"]),
     "EXTRA1": (ID["ATTITUDE"], ID["SIMSTATE"]),  # SIMSTATE only from a simulator, as ArduCopter's EXTRA1
     "EXTRA2": (ID["VFR_HUD"],),
-    "EXTRA3": (ID["SYSTEM_TIME"], ID["BATTERY_STATUS"], ID["EKF_STATUS_REPORT"]),
+    "EXTRA3": (ID["SYSTEM_TIME"], ID["BATTERY_STATUS"], ID["EKF_STATUS_REPORT"], ID["VIBRATION"]),
 }
 # REQUEST_DATA_STREAM.req_stream_id → group (MAV_DATA_STREAM_ALL sets every group).
 DATA_STREAM_GROUP = {
@@ -515,6 +522,7 @@ class StreamScheduler:
             ID["HOME_POSITION"]: encode_home_position,
             ID["EXTENDED_SYS_STATE"]: encode_extended_sys_state,
             ID["SIMSTATE"]: encode_simstate,
+            ID["VIBRATION"]: encode_vibration,
         }
         self._channels: dict[int, _ChannelSchedule] = {}
         self._earliest_us = 0  # the earliest next_due of any channel (due() is one compare)

@@ -30,3 +30,25 @@ def test_simstate_streams_on_request_and_matches_the_truth_and_the_estimate(tmp_
         assert s.zacc == pytest.approx(-9.81, abs=0.5)  # hovering: the accelerometer reads -g along body z
         g = gcs.last("GLOBAL_POSITION_INT")  # the estimate: within a few cm of the truth with RTK
         assert abs(s.lat - g.lat) < 20 and abs(s.lng - g.lon) < 30  # 1e-7 deg: 20 ≈ 2.2 cm of latitude
+
+
+def test_the_realistic_preset_shows_vibration_over_mavlink_and_thrust_follows_the_battery(tmp_path):
+    with vehicle(tmp_path) as gcs:
+        c = gcs.sim.fcu
+        gcs.set_param("SIM_PRESET", 1)
+        assert (c.params.get("SIM_VIB_ACC"), c.params.get("SIM_MOT_VREF"), c.params.get("SIM_GND_EFFECT")) == (
+            3.0, 50.0, 1)
+        guided_hover(gcs, 4.0)
+        gcs.set_interval(MAV.MAVLINK_MSG_ID_VIBRATION, 5.0)
+        gcs.run_for(3.0)
+        v = gcs.last("VIBRATION")
+        assert 1.0 < max(v.vibration_x, v.vibration_y, v.vibration_z) < 15.0  # "good" by ArduPilot's guide
+        assert v.clipping_0 == 0
+        z0 = gcs.sim.physics.truth().pos_ned_m[2]
+        pwm0 = sum(gcs.sim.hal.motor_pwm) / 4
+        gcs.set_param("SIM_BATT_VOLTAGE", 46.0)  # an older pack: lower voltage, less thrust per PWM
+        gcs.run_for(5.0)
+        assert sum(gcs.sim.hal.motor_pwm) / 4 > pwm0 + 15  # the controller asks more to hold the height
+        assert abs(gcs.sim.physics.truth().pos_ned_m[2] - z0) < 0.2
+        gcs.set_param("SIM_PRESET", 0)
+        assert c.params.get("SIM_VIB_ACC") == 0.0

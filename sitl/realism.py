@@ -1,0 +1,121 @@
+"""Realism models of the simulator that the kind default world leaves out, each a documented parameter:
+thrust that follows the battery's voltage, ground effect, IMU vibration from the rotors and sensor clipping.
+
+``SIM_PRESET`` selects a set of them: 0 "ideal" (every model here off: the behaviour all figures in
+docs/benchmarks.md were measured with) or 1 "realistic" (figures below, for a Matrice 300-class
+vehicle). The default is still "ideal": the estimator and the controllers are tuned for it, and the
+benchmarks measure it; "realistic" is the case to move to (issue 11 leaves that switch open).
+
+- ``SIM_MOT_VREF`` (V): the pack voltage at which the rotors reach the airframe's full speed; the
+  speed a PWM asks for scales with voltage / ``SIM_MOT_VREF`` (an ESC's RPM ceiling is proportional to
+  its supply, and thrust to RPM², so a sag under load costs thrust). 0: thrust independent of voltage.
+  Realistic: 50.0 V, near the full 12S pack under hover load, so the FCU's thrust model fits a fresh
+  pack; at 3.5 V a cell (42 V) the same command gives (42/50)² ≈ 0.71 of that thrust, which the
+  controllers' integrators take up.
+- ``SIM_GND_EFFECT`` (0/1): rotor thrust near the ground × 1 / (1 − (R / 4z)²) (Cheeseman and Bennett,
+  ARC R&M 3021, 1955), z the rotor's height above the ground, R its radius (0.27 m, a 21-inch
+  propeller), capped at 1.3 (z ≤ ~0.13 m, where the formula stops holding).
+- ``SIM_VIB_ACC`` (m/s²) and ``SIM_VIB_GYR`` (rad/s): vibration at the rotors' own frequencies, the
+  amplitude at hover speed of each rotor's line on each axis, growing with the speed squared (an
+  imbalance force), plus broadband noise of a quarter of that σ (structure, airflow). Realistic:
+  3 m/s² and 0.02 rad/s, a well-mounted flight controller (ArduPilot's vibration guide counts below
+  15 m/s² as good, above 30 m/s² as bad).
+- ``SIM_ACC_RANGE`` (g) and ``SIM_GYR_RANGE`` (deg/s): each axis saturates at the sensor's range and
+  the sample says how many axes clipped (``ImuSample.clipped``), as a driver reports it. Always on:
+  16 g and 2000 deg/s (an ICM-42688-class IMU's top ranges).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fcu.messages import ImuSample
+from fcu.params import param
+
+GRAVITY_M_S2 = 9.80665
+ROTOR_RADIUS_M = 0.2667  # a 21-inch (533 mm) propeller
+GROUND_EFFECT_MAX = 1.3
+PRESETS: dict[int, dict[str, float]] = {
+    0: {"SIM_MOT_VREF": 0.0, "SIM_GND_EFFECT": 0, "SIM_VIB_ACC": 0.0, "SIM_VIB_GYR": 0.0},
+    1: {"SIM_MOT_VREF": 50.0, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02},
+}
+
+
+@dataclass
+class RealismParams:
+    """Realism models of the simulator (see the module)."""
+
+    preset: int = param("SIM_PRESET", 0, "", 0, 1, "Sets the realism parameters below: 0 ideal (all off), 1 a "
+                        "Matrice 300-class vehicle.", integer=True, values=((0, "ideal"), (1, "realistic")))
+    mot_vref: float = param("SIM_MOT_VREF", 0, "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
+                            "their speed scales with the voltage over it (0: thrust independent of voltage).")
+    ground_effect: int = param("SIM_GND_EFFECT", 0, "", 0, 1, "Ground effect on rotor thrust (Cheeseman-Bennett).",
+                               integer=True, values=((0, "off"), (1, "on")))
+    vib_acc: float = param("SIM_VIB_ACC", 0, "m/s²", 0, 100, "Accelerometer vibration: each rotor's line at hover, "
+                           "per axis; broadband a quarter of it.")
+    vib_gyr: float = param("SIM_VIB_GYR", 0, "rad/s", 0, 5, "Gyro vibration: each rotor's line at hover, per axis; "
+                           "broadband a quarter of it.")
+    acc_range: float = param("SIM_ACC_RANGE", 16, "g", 2, 32, "Accelerometer range: each axis clips at it.")
+    gyr_range: float = param("SIM_GYR_RANGE", 2000, "deg/s", 125, 4000, "Gyro range: each axis clips at it.")
+
+
+def ground_effect_factor(height_m: float) -> float:
+    """Thrust in ground effect over thrust out of it for a rotor ``height_m`` above the ground."""
+    if height_m <= 0.0:
+        return GROUND_EFFECT_MAX
+    r = ROTOR_RADIUS_M / (4.0 * height_m)
+    if r >= 1.0:
+        return GROUND_EFFECT_MAX
+    return min(GROUND_EFFECT_MAX, 1.0 / (1.0 - r * r))
+
+
+class ImuRealism:
+    """Vibration and clipping on the IMU's samples (the HAL applies it), from the rotors' speeds."""
+
+    def __init__(self, params: RealismParams, rng: np.random.Generator, hover_omega_rad_s: float) -> None:
+        self.params = params
+        self.rng = rng
+        self.hover_omega = hover_omega_rad_s
+        self._phase = [float(x) for x in rng.uniform(0.0, 2.0 * math.pi, 4)]
+        # each rotor's line on each axis has its own fixed share (a direction of its imbalance)
+        d = rng.normal(size=(4, 3))
+        self._dir = [tuple(float(v) for v in row / np.linalg.norm(row)) for row in d]
+        self.clipped_total = 0
+
+    def apply(self, s: ImuSample, omega: list[float] | tuple[float, ...]) -> ImuSample:
+        p = self.params
+        a = list(s.accel_frd_m_s2)
+        g = list(s.gyro_frd_rad_s)
+        if p.vib_acc or p.vib_gyr:
+            dt = s.dt_us * 1e-6
+            lines = [0.0, 0.0, 0.0]
+            for i in range(4):
+                w = omega[i]
+                self._phase[i] = (self._phase[i] + w * dt) % (2.0 * math.pi)
+                k = (w / self.hover_omega) ** 2 * math.sin(self._phase[i])
+                di = self._dir[i]
+                lines[0] += k * di[0]
+                lines[1] += k * di[1]
+                lines[2] += k * di[2]
+            load = sum(w * w for w in omega) / (4.0 * self.hover_omega**2)
+            n = self.rng.standard_normal(6)
+            for j in range(3):
+                a[j] += p.vib_acc * (lines[j] + 0.25 * load * n[j])
+                g[j] += p.vib_gyr * (lines[j] + 0.25 * load * n[3 + j])
+        lim_a = p.acc_range * GRAVITY_M_S2
+        lim_g = math.radians(p.gyr_range)
+        clipped = 0
+        for j in range(3):
+            if abs(a[j]) >= lim_a:
+                a[j] = math.copysign(lim_a, a[j])
+                clipped += 1
+            if abs(g[j]) >= lim_g:
+                g[j] = math.copysign(lim_g, g[j])
+                clipped += 1
+        if not (clipped or p.vib_acc or p.vib_gyr):
+            return s
+        self.clipped_total += clipped
+        return s._replace(accel_frd_m_s2=(a[0], a[1], a[2]), gyro_frd_rad_s=(g[0], g[1], g[2]), clipped=clipped)

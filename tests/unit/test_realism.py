@@ -1,0 +1,65 @@
+"""Realism models (sitl/realism.py) against their documented figures, and the FCU's vibration monitor."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fcu.messages import ImuSample
+from fcu.vibration import VibrationMonitor
+from sitl.realism import GROUND_EFFECT_MAX, ROTOR_RADIUS_M, ImuRealism, RealismParams, ground_effect_factor
+
+LEVEL = (0.0, 0.0, -9.80665)
+
+
+def test_ground_effect_follows_cheeseman_bennett_and_is_capped():
+    z = ROTOR_RADIUS_M  # R/4z = 1/4: 1/(1 - 1/16)
+    assert ground_effect_factor(z) == pytest.approx(16.0 / 15.0)
+    assert ground_effect_factor(10.0) == pytest.approx(1.0, abs=1e-4)
+    assert ground_effect_factor(0.05) == GROUND_EFFECT_MAX and ground_effect_factor(-1.0) == GROUND_EFFECT_MAX
+
+
+def _series(real: ImuRealism, omega: float, n: int) -> np.ndarray:
+    out = np.empty((n, 3))
+    for i in range(n):
+        s = real.apply(ImuSample(i * 2500, (0.0, 0.0, 0.0), LEVEL, 2500), (omega,) * 4)
+        out[i] = s.accel_frd_m_s2
+    return out
+
+
+def test_vibration_has_a_line_at_the_rotor_frequency_growing_with_speed_squared():
+    p = RealismParams(vib_acc=3.0)
+    hover = 400.0  # rad/s: 63.7 Hz, below the 200 Hz Nyquist frequency of 400 Hz samples
+    a = _series(ImuRealism(p, np.random.default_rng(2), hover), hover, 4000)
+    x = a[:, 0] - a[:, 0].mean()
+    spec = np.abs(np.fft.rfft(x))
+    freqs = np.fft.rfftfreq(len(x), 1 / 400.0)
+    assert freqs[np.argmax(spec)] == pytest.approx(hover / (2 * math.pi), abs=0.3)
+    fast = _series(ImuRealism(p, np.random.default_rng(2), hover), 1.2 * hover, 4000)
+    assert fast[:, 0].std() / x.std() == pytest.approx(1.44, rel=0.15)  # ∝ ω²
+
+
+def test_axes_clip_at_the_range_and_say_so():
+    real = ImuRealism(RealismParams(acc_range=2.0, gyr_range=125.0), np.random.default_rng(1), 400.0)
+    s = real.apply(ImuSample(0, (3.0, 0.0, 0.0), (0.0, 0.0, -30.0), 2500), (0.0,) * 4)
+    assert s.accel_frd_m_s2[2] == pytest.approx(-2.0 * 9.80665) and s.gyro_frd_rad_s[0] == pytest.approx(
+        math.radians(125.0))
+    assert s.clipped == 2 and real.clipped_total == 2
+    calm = ImuSample(0, (0.0, 0.0, 0.0), LEVEL, 2500)
+    assert real.apply(calm, (0.0,) * 4) is calm  # nothing to do: the sample as it was
+
+
+def test_the_vibration_level_is_the_rms_of_the_high_frequency_part():
+    vib = VibrationMonitor()
+    amp = 4.0
+    for i in range(4000):  # 10 s of a 63 Hz line on x, at 400 Hz; a slow 0.5 Hz swing on y (not vibration)
+        t = i * 0.0025
+        vib.update(ImuSample(i * 2500, (0.0, 0.0, 0.0), (amp * math.sin(2 * math.pi * 63 * t),
+                                                         1.0 * math.sin(2 * math.pi * 0.5 * t), -9.8), 2500,
+                             clipped=1 if i % 1000 == 0 else 0))
+    x, y, z = vib.levels
+    assert x == pytest.approx(amp / math.sqrt(2), rel=0.1)
+    assert y < 0.15 and z < 1e-6
+    assert vib.clipping == 4
