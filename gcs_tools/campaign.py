@@ -27,6 +27,7 @@ Axes (all real parameters of the simulator or the FCU; see :data:`AXES`):
 ``mass_err``            relative error of the FCU's VEH_MASS (0.1: the model is 10 % heavy); truth unchanged
 ``inertia_err``         relative error of the FCU's VEH_IXX, VEH_IYY, VEH_IZZ; truth unchanged
 ``vehicle``             ``"arm"`` (articulated arm, package per ``package``) or ``"rigid"`` (rigid block)
+``preset``              the simulator's SIM_PRESET: ``"ideal"`` or ``"realistic"`` (sitl/realism.py)
 ``faults``              timed fault events, times in s from the mission's start (AUTO): a table
                         ``{name = "...", events = [...]}`` or a bare list of events; an event is
                         ``{t_s = 20, param = "SIM_ENGINE_MUL", value = 0.8}`` (any parameter, SIM_*
@@ -154,10 +155,11 @@ AXES: dict[str, _Check] = {
     "inertia_err": _number(-0.5, 1.0),
     "vehicle": _choice("arm", "rigid"),
     "faults": _faults,
+    "preset": _choice("ideal", "realistic"),
 }
 AXIS_DEFAULTS: dict[str, Any] = {"seed": 1, "estimator": "eskf", "gnss": "rtk", "wind_speed_m_s": 0.0,
                                  "wind_from_deg": 0.0, "turbulence_m_s": 0.0, "noise_scale": 1.0, "mass_err": 0.0,
-                                 "inertia_err": 0.0, "vehicle": "arm", "faults": []}
+                                 "inertia_err": 0.0, "vehicle": "arm", "faults": [], "preset": "ideal"}
 FLOAT_AXES = frozenset({"wind_speed_m_s", "wind_from_deg", "turbulence_m_s", "noise_scale", "mass_err",
                         "inertia_err"})
 NOT_YET_AXES = {
@@ -422,6 +424,7 @@ def sitl_flight(values: dict[str, Any], mission: str, package: Any, flight_time_
     p.set("SIM_WIND_SPD", values["wind_speed_m_s"])
     p.set("SIM_WIND_DIR", values["wind_from_deg"])
     p.set("SIM_WIND_TURB", values["turbulence_m_s"])
+    p.set("SIM_PRESET", 1 if values["preset"] == "realistic" else 0)
     if values["mass_err"]:
         p.set("VEH_MASS", p.get("VEH_MASS") * (1.0 + values["mass_err"]))
     if values["inertia_err"]:

@@ -16,6 +16,8 @@ from fcu.hal import MemoryStorage
 from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, JointSample, MagSample, VehicleState
 from quadarm_common.files import atomic_write_bytes
 from sitl.physics import QuadPhysics
+from sitl.realism import baro_ground_error_m, mag_interference
+from sitl.sensors import isa_altitude_m, isa_pressure_pa
 
 LINK_CHANNELS = 4  # ground-station links: channel 0 is UDP out, 1-3 take TCP clients (sitl/server.py)
 LINK_TX_LIMIT = 1 << 20  # bytes queued per channel before writes are dropped (a full radio buffer)
@@ -59,6 +61,7 @@ class SimHal:
         self._last_imu_us = 0
         self._last_imu_vel: tuple[float, float, float] | None = None
         self._battery: BatterySample | None = None
+        self._battery_seen: BatterySample | None = None  # the newest, read or not (the compass's motor current)
         # The articulated arm (sitl/arm_sim.py) plugs in here: ``joints.read_joints(t_us)``
         # gives its servo feedback; ``servo_sinks`` receive every servo write.
         self.joints = None
@@ -71,6 +74,9 @@ class SimHal:
         # parameter groups (SIM_*), which the vehicle registers with its own: both set by the runner.
         self.faults = None
         self.imu_realism = None  # vibration and clipping (sitl/realism.py), set by the runner
+        self.gnss_realism = None  # RTK float episodes, misreported accuracy (sitl/realism.py)
+        self.realism = None  # its parameters: compass interference, baro ground effect
+        self.hover_thrust_n = 0.0  # the vehicle's weight, for the baro's ground effect
         self.sim_param_groups: list[tuple[str, object]] = []
 
     # clock
@@ -110,18 +116,29 @@ class SimHal:
         if self.sensors is None:
             return None
         s = self.sensors.pop_gnss()
+        if self.gnss_realism is not None:
+            s = self.gnss_realism.apply(s)
         return s if self.faults is None else self.faults.gnss(s)
 
     def read_baro(self) -> BaroSample | None:
         if self.sensors is None:
             return None
         s = self.sensors.pop_baro()
+        r = self.realism
+        if s is not None and r is not None and r.baro_gnd and self.hover_thrust_n > 0:
+            ph = self.physics
+            err = baro_ground_error_m(r, ph.pos_enu[2], sum(ph.rotor_thrust_n) / self.hover_thrust_n)
+            if err:
+                s = s._replace(pressure_pa=isa_pressure_pa(isa_altitude_m(s.pressure_pa) + err), alt_m=s.alt_m + err)
         return s if self.faults is None else self.faults.baro(s)
 
     def read_mag(self) -> MagSample | None:
         if self.sensors is None:
             return None
         s = self.sensors.pop_mag()
+        if self.realism is not None and s is not None:
+            b = self._battery_seen
+            s = mag_interference(self.realism, s, 0.0 if b is None else b.current_a)
         return s if self.faults is None else self.faults.mag(s)
 
     def read_battery(self) -> BatterySample | None:
@@ -130,7 +147,7 @@ class SimHal:
 
     def set_battery(self, sample: BatterySample) -> None:
         """Called by the runner when the battery model has a new sample."""
-        self._battery = sample
+        self._battery = self._battery_seen = sample
 
     # outputs
     def write_motors(self, pwm_us: Sequence[int]) -> None:

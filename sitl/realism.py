@@ -23,6 +23,18 @@ benchmarks measure it; "realistic" is the case to move to (issue 11 leaves that 
 - ``SIM_ACC_RANGE`` (g) and ``SIM_GYR_RANGE`` (deg/s): each axis saturates at the sensor's range and
   the sample says how many axes clipped (``ImuSample.clipped``), as a driver reports it. Always on:
   16 g and 2000 deg/s (an ICM-42688-class IMU's top ranges).
+- RTK: ``SIM_GPS_FLT_PH`` episodes an hour (Poisson) in which an RTK-fixed receiver falls back to a
+  float solution (fix type 5) for ``SIM_GPS_FLT_S`` on average, its position off by a slowly moving
+  error of σ ``SIM_GPS_FLT_ERR`` (m, 10 s correlation) and its reported accuracy raised to it.
+  Realistic: 2 an hour, 20 s, 0.15 m (float RTK is decimetre-class).
+- ``SIM_GPS_ACC_ERR``: the receiver's reported accuracy (h_acc, v_acc) is its own estimate, wrong by a
+  slowly varying factor exp(k·x), x a unit Gauss-Markov process of 60 s; realistic k = 0.3 (reported
+  σ off by ±35 % at 1σ), 0 reports the model's true σ.
+- ``SIM_MAG_MOT_X/Y/Z`` (mGauss/A, ArduPilot SITL's names): the motors' current adds this field per
+  ampere (body FRD). Realistic: (0, 0, 0.5), 25 mGauss at 50 A (5 % of the earth's field).
+- ``SIM_BARO_GND`` (m): the rotors' downwash raises the static pressure under them near the ground, so
+  the baro reads low: by this at touchdown with hover thrust, less linearly to nothing at two rotor
+  diameters up, in proportion to thrust (our simple model). Realistic: 0.3 m.
 """
 
 from __future__ import annotations
@@ -32,16 +44,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fcu.messages import ImuSample
+from fcu.messages import GnssSample, ImuSample, MagSample
 from fcu.params import param
 
 GRAVITY_M_S2 = 9.80665
 ROTOR_RADIUS_M = 0.2667  # a 21-inch (533 mm) propeller
 GROUND_EFFECT_MAX = 1.3
 PRESETS: dict[int, dict[str, float]] = {
-    0: {"SIM_MOT_VREF": 0.0, "SIM_GND_EFFECT": 0, "SIM_VIB_ACC": 0.0, "SIM_VIB_GYR": 0.0},
-    1: {"SIM_MOT_VREF": 50.0, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02},
+    0: {"SIM_MOT_VREF": 0.0, "SIM_GND_EFFECT": 0, "SIM_VIB_ACC": 0.0, "SIM_VIB_GYR": 0.0, "SIM_GPS_FLT_PH": 0.0,
+        "SIM_GPS_ACC_ERR": 0.0, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.0,
+        "SIM_BARO_GND": 0.0},
+    1: {"SIM_MOT_VREF": 50.0, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02, "SIM_GPS_FLT_PH": 2.0,
+        "SIM_GPS_ACC_ERR": 0.3, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.5,
+        "SIM_BARO_GND": 0.3},
 }
+FLOAT_ERR_TC_S = 10.0
+ACC_ERR_TC_S = 60.0
 
 
 @dataclass
@@ -60,6 +78,19 @@ class RealismParams:
                            "broadband a quarter of it.")
     acc_range: float = param("SIM_ACC_RANGE", 16, "g", 2, 32, "Accelerometer range: each axis clips at it.")
     gyr_range: float = param("SIM_GYR_RANGE", 2000, "deg/s", 125, 4000, "Gyro range: each axis clips at it.")
+    gps_float_ph: float = param("SIM_GPS_FLT_PH", 0, "1/h", 0, 3600, "RTK float episodes an hour (an RTK-fixed "
+                                "receiver only).")
+    gps_float_s: float = param("SIM_GPS_FLT_S", 20, "s", 1, 3600, "Mean length of an RTK float episode.")
+    gps_float_err: float = param("SIM_GPS_FLT_ERR", 0.15, "m", 0, 10, "Sigma of the float solution's extra "
+                                 "position error, per axis.")
+    gps_acc_err: float = param("SIM_GPS_ACC_ERR", 0, "", 0, 2, "Log-sigma of the error of the receiver's reported "
+                               "accuracy (0: it reports the true sigma).")
+    mag_mot_x: float = param("SIM_MAG_MOT_X", 0, "mGauss/A", -100, 100, "Compass field from motor current, body "
+                             "forward, per ampere.")
+    mag_mot_y: float = param("SIM_MAG_MOT_Y", 0, "mGauss/A", -100, 100, "The same, body right.")
+    mag_mot_z: float = param("SIM_MAG_MOT_Z", 0, "mGauss/A", -100, 100, "The same, body down.")
+    baro_gnd: float = param("SIM_BARO_GND", 0, "m", 0, 5, "Baro reading low by this at touchdown under hover "
+                            "thrust (rotor downwash), to nothing two rotor diameters up.")
 
 
 def ground_effect_factor(height_m: float) -> float:
@@ -119,3 +150,68 @@ class ImuRealism:
             return s
         self.clipped_total += clipped
         return s._replace(accel_frd_m_s2=(a[0], a[1], a[2]), gyro_frd_rad_s=(g[0], g[1], g[2]), clipped=clipped)
+
+
+def _gm_step(x: float, dt_s: float, tau_s: float, n: float) -> float:
+    """One step of a unit-variance first-order Gauss-Markov process."""
+    phi = math.exp(-dt_s / tau_s)
+    return phi * x + math.sqrt(1.0 - phi * phi) * n
+
+
+class GnssRealism:
+    """RTK float episodes and a misreported accuracy on the GNSS samples (the HAL applies it)."""
+
+    def __init__(self, params: RealismParams, rng: np.random.Generator) -> None:
+        self.params = params
+        self.rng = rng
+        self.floating_until_us: int | None = None
+        self._float_err = [0.0, 0.0, 0.0]
+        self._acc_x = float(rng.standard_normal())
+        self._last_us: int | None = None
+        self.float_episodes = 0
+
+    def apply(self, s: GnssSample | None) -> GnssSample | None:
+        p = self.params
+        if s is None or not (p.gps_float_ph or p.gps_acc_err):
+            return s
+        dt = 0.1 if self._last_us is None else max(0.0, (s.t_us - self._last_us) * 1e-6)
+        self._last_us = s.t_us
+        n = self.rng.standard_normal(5)
+        self._acc_x = _gm_step(self._acc_x, dt, ACC_ERR_TC_S, float(n[0]))
+        h_acc, v_acc, fix = s.h_acc_m, s.v_acc_m, s.fix_type
+        pos = s.pos_ned_m
+        if fix == 6 and p.gps_float_ph > 0:
+            if self.floating_until_us is None and float(self.rng.random()) < p.gps_float_ph / 3600.0 * dt:
+                self.floating_until_us = s.t_us + round(float(self.rng.exponential(p.gps_float_s)) * 1e6)
+                self.float_episodes += 1
+                self._float_err = [p.gps_float_err * float(x) for x in self.rng.standard_normal(3)]
+            if self.floating_until_us is not None:
+                if s.t_us >= self.floating_until_us:
+                    self.floating_until_us = None
+                else:
+                    e = self._float_err
+                    for j in range(3):
+                        e[j] = p.gps_float_err * _gm_step(e[j] / p.gps_float_err if p.gps_float_err else 0.0, dt,
+                                                          FLOAT_ERR_TC_S, float(n[1 + j]))
+                    pos = (pos[0] + e[0], pos[1] + e[1], pos[2] + e[2])
+                    fix = 5
+                    h_acc, v_acc = max(h_acc, p.gps_float_err), max(v_acc, 1.5 * p.gps_float_err)
+        k = math.exp(p.gps_acc_err * self._acc_x) if p.gps_acc_err else 1.0
+        return s._replace(pos_ned_m=pos, fix_type=fix, h_acc_m=h_acc * k, v_acc_m=v_acc * k)
+
+
+def mag_interference(p: RealismParams, s: MagSample | None, current_a: float) -> MagSample | None:
+    """The motors' field (SIM_MAG_MOT_*, mGauss/A) added to a compass sample."""
+    if s is None or not (p.mag_mot_x or p.mag_mot_y or p.mag_mot_z):
+        return s
+    k = current_a * 1e-3
+    m = s.field_frd_gauss
+    return s._replace(field_frd_gauss=(m[0] + p.mag_mot_x * k, m[1] + p.mag_mot_y * k, m[2] + p.mag_mot_z * k))
+
+
+def baro_ground_error_m(p: RealismParams, height_m: float, thrust_frac: float) -> float:
+    """The baro's altitude error (m, negative: reads low) from the downwash near the ground."""
+    if not p.baro_gnd:
+        return 0.0
+    reach = 4.0 * ROTOR_RADIUS_M  # two rotor diameters
+    return -p.baro_gnd * max(0.0, thrust_frac) * max(0.0, 1.0 - max(height_m, 0.0) / reach)

@@ -31,7 +31,7 @@ from sitl.frame_params import frame_defaults
 from sitl.frames import enu_to_ned, heading_to_enu_yaw
 from sitl.hal_sim import SimHal
 from sitl.physics import PhysicsConfig, QuadPhysics
-from sitl.realism import PRESETS, ImuRealism, RealismParams
+from sitl.realism import PRESETS, GnssRealism, ImuRealism, RealismParams
 from sitl.wind import WindModel, WindParams
 
 # The home of missions/delivery_path1.waypoints (its item 0): lat, lon (deg), ground altitude (m AMSL).
@@ -135,6 +135,9 @@ class Simulation:
             hover = math.sqrt(self.physics.total_mass_kg() * 9.80665 / 4.0 / af.k_f)
             self.hal.imu_realism = ImuRealism(self.realism, np.random.default_rng([cfg.seed, REALISM_SEED_KEY]),
                                               hover)
+            self.hal.gnss_realism = GnssRealism(self.realism, np.random.default_rng([cfg.seed, REALISM_SEED_KEY, 1]))
+            self.hal.realism = self.realism
+            self.hal.hover_thrust_n = self.physics.total_mass_kg() * 9.80665
         self.hal.sim_param_groups = sim_param_groups(sc, self.wind_params, self.fault_params, self.control,
                                                      self.realism)
         self.schedule = FaultSchedule()

@@ -63,3 +63,39 @@ def test_the_vibration_level_is_the_rms_of_the_high_frequency_part():
     assert x == pytest.approx(amp / math.sqrt(2), rel=0.1)
     assert y < 0.15 and z < 1e-6
     assert vib.clipping == 4
+
+
+def test_rtk_float_episodes_come_at_their_rate_report_float_and_a_misreported_accuracy():
+    from fcu.messages import GnssSample
+    from sitl.realism import GnssRealism
+
+    p = RealismParams(gps_float_ph=60.0, gps_float_s=20.0, gps_float_err=0.15, gps_acc_err=0.3)
+    g = GnssRealism(p, np.random.default_rng(5))
+    fixes, errs, accs = [], [], []
+    for i in range(36_000 * 2):  # 2 h at 10 Hz
+        s = g.apply(GnssSample(i * 100_000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.02, 0.035, 0.02, 6, 24))
+        fixes.append(s.fix_type)
+        errs.append(s.pos_ned_m[0])
+        accs.append(s.h_acc_m)
+    fixes_a = np.array(fixes)
+    assert 80 <= g.float_episodes <= 160  # 60 an hour over 2 h, those begun while floating not counted
+    assert 0.2 < float(np.mean(fixes_a == 5)) < 0.5  # 60/h × 20 s ≈ a third of the time, as a renewal
+    err = np.array(errs)[fixes_a == 5]
+    assert float(err.std()) == pytest.approx(0.15, rel=0.3) and float(np.abs(np.array(errs)[fixes_a == 6]).max()) == 0
+    ratio = np.log(np.array(accs)[fixes_a == 6] / 0.02)
+    assert float(ratio.std()) == pytest.approx(0.3, rel=0.3)
+    still = GnssRealism(RealismParams(), np.random.default_rng(5))
+    s = GnssSample(0, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0), 0.02, 0.035, 0.02, 6, 24)
+    assert still.apply(s) is s  # ideal: untouched
+
+
+def test_compass_interference_follows_current_and_the_baro_reads_low_near_the_ground():
+    from fcu.messages import MagSample
+    from sitl.realism import baro_ground_error_m, mag_interference
+
+    p = RealismParams(mag_mot_z=0.5, baro_gnd=0.3)
+    m = mag_interference(p, MagSample(0, (0.2, 0.0, 0.4)), 50.0)
+    assert m.field_frd_gauss[2] == pytest.approx(0.4 + 0.025)
+    assert baro_ground_error_m(p, 0.0, 1.0) == pytest.approx(-0.3)
+    assert baro_ground_error_m(p, 2 * ROTOR_RADIUS_M, 1.0) == pytest.approx(-0.15)
+    assert baro_ground_error_m(p, 5.0, 1.0) == 0.0 and baro_ground_error_m(p, 0.0, 0.0) == 0.0
