@@ -37,7 +37,16 @@ from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import EKF_CONST_POS_MODE, EKF_POS_HORIZ_ABS, Estimator, EstimatorHealth
 from fcu.estimation.truth import TruthEstimator
-from fcu.failsafe import Action, FailsafeInputs, FailsafeMonitor, FailsafeParams, Trigger, fence_breach
+from fcu.failsafe import (
+    FS_OPT_CONTINUE_AUTO_GCS,
+    FS_OPT_CONTINUE_LANDING,
+    Action,
+    FailsafeInputs,
+    FailsafeMonitor,
+    FailsafeParams,
+    Trigger,
+    fence_breach,
+)
 from fcu.geo import GeoPoint, geo_to_ned, ned_to_geo
 from fcu.geometry import quat_to_euler
 from fcu.log import FlightLog
@@ -599,7 +608,9 @@ class Copter:
     def _task_failsafe(self) -> None:
         """The GCS, battery and geofence failsafes (fcu/failsafe.py): a STATUSTEXT and the action for each."""
         fs = self.fs_params
-        self.rtl.max_alt_m = fs.fence_alt_max - fs.fence_margin if fs.fence_enable and fs.fence_type & 1 else None
+        cap = fs.fence_alt_max - fs.fence_margin if fs.fence_enable and fs.fence_type & 1 else None
+        self.rtl.max_alt_m = cap
+        self.auto.rtl.max_alt_m = cap  # AUTO's NAV_RETURN_TO_LAUNCH flies its own RTL
         b = self.battery
         inp = FailsafeInputs(self.hal.now_us(), self.armed, self.flying, self.gcs.gcs_heartbeat_us,
                              None if b is None else b.voltage_v, None if b is None else b.consumed_mah,
@@ -623,10 +634,12 @@ class Copter:
             if self.armed:
                 self.disarm(f"{trig.kind} failsafe")
             return
-        if trig.kind == "gcs" and self.fs_params.options & 8 and self.modes.number == AUTO:
+        opts = self.fs_params.options
+        if trig.kind == "gcs" and opts & FS_OPT_CONTINUE_AUTO_GCS and self.modes.number == AUTO:
             self.send_statustext("GCS failsafe: continuing the mission (FS_OPTIONS)", SEV_WARNING)
             return
-        if self.modes.is_landing:  # a landing is never turned into something else
+        if opts & FS_OPT_CONTINUE_LANDING and self.modes.is_landing:
+            self.send_statustext("Failsafe: continuing the landing (FS_OPTIONS)", SEV_WARNING)
             return
         if act == Action.RTL and self.home_ned_m is not None and self.position_ok:
             target = RTL

@@ -3,19 +3,22 @@
 Parameters keep ArduCopter's names, units, values and (where they fit this vehicle) defaults:
 
 - ground station: ``FS_GCS_ENABLE``, ``FS_GCS_TIMEOUT``, with ``SYSID_MYGCS`` naming whose heartbeat
-  counts (fcu/gcs.py); armed only once such a heartbeat has been seen, as ArduCopter's;
+  counts (fcu/gcs.py: only that system id's, as in ArduCopter; MAVSDK is 245, QGroundControl and
+  MAVProxy 255); armed only once such a heartbeat has been seen, as ArduCopter's;
 - battery: ``BATT_LOW_VOLT``, ``BATT_CRT_VOLT`` (the voltage must stay below for ``BATT_LOW_TIMER``:
   a sag during a climb is not a failsafe; ArduCopter does the same with the raw voltage),
   ``BATT_LOW_MAH``, ``BATT_CRT_MAH`` (remaining capacity of ``BATT_CAPACITY``, at once),
   ``BATT_FS_LOW_ACT``, ``BATT_FS_CRT_ACT``; critical is checked before low, and each level acts once;
 - geofence: ``FENCE_ENABLE``, ``FENCE_TYPE`` (1 maximum altitude, 2 circle about home; polygons are
   not built), ``FENCE_RADIUS``, ``FENCE_ALT_MAX``, ``FENCE_MARGIN``, ``FENCE_ACTION``. A breach acts
-  once; the fence re-arms when the vehicle is back inside by ``FENCE_MARGIN``.
+  once, and again each 20 m further out (if a pilot or a script takes over and keeps going); 100 m
+  outside the vehicle lands where it is (ArduCopter's AC_Fence backup and give-up distances); the
+  fence re-arms when the vehicle is back inside by ``FENCE_MARGIN``.
 
 :class:`FailsafeMonitor` is pure bookkeeping: each update takes the vehicle's view and returns the
 failsafes that have just triggered, with the action asked for; the vehicle (fcu/copter.py) turns an
-action into a mode (RTL needs home and a position, else LAND; BRAKE needs a position, else LAND) and
-never turns a landing into something else.
+action into a mode (RTL needs home and a position, else LAND; BRAKE needs a position, else LAND); a
+landing goes on instead when FS_OPTIONS says so (8), as in ArduCopter.
 """
 
 from __future__ import annotations
@@ -43,10 +46,12 @@ _GCS_ACTIONS = {0: Action.NONE, 1: Action.RTL, 3: Action.RTL, 4: Action.LAND, 5:
 _BATT_ACTIONS = {0: Action.NONE, 1: Action.LAND, 2: Action.RTL, 3: Action.RTL, 4: Action.LAND, 5: Action.TERMINATE,
                  6: Action.RTL, 7: Action.BRAKE}
 _FENCE_ACTIONS = {0: Action.NONE, 1: Action.RTL, 2: Action.LAND, 4: Action.BRAKE}
-FS_OPT_CONTINUE_LANDING = 4  # FS_OPTIONS bit 2: continue a landing on any failsafe
-FS_OPT_CONTINUE_AUTO_GCS = 8  # FS_OPTIONS bit 3: continue AUTO on a GCS failsafe
+FS_OPT_CONTINUE_AUTO_GCS = 2  # FS_OPTIONS bit 1 (ArduCopter's FailsafeOption GCS_CONTINUE_IF_AUTO)
+FS_OPT_CONTINUE_LANDING = 8  # FS_OPTIONS bit 3 (CONTINUE_IF_LANDING): a landing goes on whatever the failsafe
 FENCE_ALT = 1
 FENCE_CIRCLE = 2
+FENCE_BACKUP_M = 20.0  # a breach acts again 20 m further out (ArduPilot's AC_Fence backup distances)
+FENCE_GIVE_UP_M = 100.0  # this far outside, the vehicle lands where it is (ArduCopter's give-up distance)
 
 
 @dataclass
@@ -60,10 +65,10 @@ class FailsafeParams:
                                                   (6, "auto DO_LAND_START or RTL"), (7, "BRAKE or LAND")))
     gcs_timeout: float = param("FS_GCS_TIMEOUT", 5, "s", 2, 120, "Heartbeat silence that counts as a lost "
                                "ground station.")
-    options: int = param("FS_OPTIONS", 0, "", 0, 12, "Bitmask: 4 continue a landing on any failsafe, 8 continue "
-                         "AUTO on a GCS failsafe (ArduCopter's bits 2 and 3; its others are not built).",
-                         integer=True, values=((0, "none"), (4, "continue landing"), (8, "continue AUTO on GCS FS"),
-                                               (12, "both")))
+    options: int = param("FS_OPTIONS", 0, "", 0, 10, "Bitmask, ArduCopter's bits: 2 continue AUTO on a GCS "
+                         "failsafe, 8 continue a landing on any failsafe (its RC and pilot bits are not built).",
+                         integer=True, values=((0, "none"), (2, "continue AUTO on GCS failsafe"),
+                                               (8, "continue if landing"), (10, "both")))
     batt_low_volt: float = param("BATT_LOW_VOLT", 0, "V", 0, 100, "Low-battery voltage (0: no voltage check); "
                                  "the voltage must stay below it for BATT_LOW_TIMER.")
     batt_crt_volt: float = param("BATT_CRT_VOLT", 0, "V", 0, 100, "Critical-battery voltage (0: no check).")
@@ -135,6 +140,9 @@ class FailsafeMonitor:
         self.gcs_lost = False
         self.batt_level = 0  # 0 fine, 1 low, 2 critical (acted on; never goes back down in flight)
         self.fence_breached = False
+        self._backup = (0.0, 0.0)  # circle distance and altitude (m) beyond which a breach acts again
+        self._gave_up = False
+        self._why = ""
         self._low_since: int | None = None
         self._crt_since: int | None = None
         self._mah_offset = 0.0
@@ -163,6 +171,7 @@ class FailsafeMonitor:
         if not inp.armed:
             self.gcs_lost = False
             self.fence_breached = False
+            self._gave_up = False
             self._low_since = self._crt_since = None
             return out
         # -- ground station
@@ -185,15 +194,31 @@ class FailsafeMonitor:
             out.append(Trigger(kind, act, f"Battery failsafe: {kind.split()[1]} ({self._why})"))
         # -- fence
         if p.fence_enable and inp.rel_home_ned_m is not None and inp.flying:
+            rel = inp.rel_home_ned_m
+            dist, alt = math.hypot(rel[0], rel[1]), -rel[2]
+            outside = max(dist - p.fence_radius if p.fence_type & FENCE_CIRCLE else 0.0,
+                          alt - p.fence_alt_max if p.fence_type & FENCE_ALT else 0.0)
             if not self.fence_breached:
-                why = fence_breach(p, inp.rel_home_ned_m)
+                why = fence_breach(p, rel)
                 if why is not None:
                     self.fence_breached = True
+                    self._backup = (dist + FENCE_BACKUP_M, alt + FENCE_BACKUP_M)
                     out.append(Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL),
                                        f"Fence breach: {why}"))
-            elif fence_breach(p, inp.rel_home_ned_m, p.fence_margin) is None:
+            elif fence_breach(p, rel, p.fence_margin) is None:
                 self.fence_breached = False
+                self._gave_up = False
                 out.append(Trigger("fence cleared", Action.NONE, "Fence breach cleared"))
+            elif outside > FENCE_GIVE_UP_M and not self._gave_up:
+                self._gave_up = True
+                out.append(Trigger("fence", Action.LAND, f"Fence: {outside:.0f} m outside, landing"))
+            elif not self._gave_up and ((p.fence_type & FENCE_CIRCLE and dist > self._backup[0])
+                                        or (p.fence_type & FENCE_ALT and alt > self._backup[1])):
+                # still going out (the pilot or a script took over after the first action): act again
+                self._backup = (max(dist, self._backup[0] - FENCE_BACKUP_M) + FENCE_BACKUP_M,
+                                max(alt, self._backup[1] - FENCE_BACKUP_M) + FENCE_BACKUP_M)
+                out.append(Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL),
+                                   f"Fence breach again: {outside:.0f} m outside"))
         return out
 
     def _battery_level(self, inp: FailsafeInputs) -> int:

@@ -126,7 +126,9 @@ class GcsServices:
         self.v.send_statustext(text, severity)
 
     def _on_heartbeat(self, ch, msg) -> None:
-        if msg.get_srcSystem() == self.mav_params.sysid_mygcs or msg.type == MAV.MAV_TYPE_GCS:
+        # Only SYSID_MYGCS's heartbeat keeps the GCS failsafe away, as in ArduCopter: a second ground
+        # station (or MAVSDK's 245, unless SYSID_MYGCS says so) does not hide the loss of the first.
+        if msg.get_srcSystem() == self.mav_params.sysid_mygcs:
             self.gcs_heartbeat_us = self.v.hal.now_us()
 
     def _on_param(self, name: str, value: float) -> None:

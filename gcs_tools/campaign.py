@@ -542,6 +542,12 @@ class ResultsDb:
                           f"error TEXT, wall_s REAL, {mcols}, finished_at REAL)")
         self.conn.execute("CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value TEXT)")
         self.conn.commit()
+        have = {r[1] for r in self.conn.execute("PRAGMA table_info(runs)")}
+        missing = [c for c in ("key", *AXES, "status", *METRICS) if c not in have]
+        if missing:
+            self.conn.close()
+            raise CampaignError(f"{path} was written by another version of quadarm (no column "
+                                f"{', '.join(missing)}): give this campaign another --out")
 
     def done_keys(self) -> set[str]:
         return {k for (k,) in self.conn.execute("SELECT key FROM runs")}
@@ -573,7 +579,24 @@ class ResultsDb:
 # ---------------------------------------------------------------------------------------------- backends
 
 
+def _exit_with_parent() -> None:
+    """End this run's process when the process that started it dies (a killed campaign, a Ray worker
+    cancelled by force): the run's fork server is not its parent, so nothing else would stop it."""
+    import threading
+
+    parent = mp.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def _child(task: RunTask, conn: Any) -> None:
+    _exit_with_parent()
     conn.send(execute(task))
     conn.close()
 

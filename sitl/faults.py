@@ -51,8 +51,8 @@ class FaultParams:
                                 aliases=("SIM_GPS_GLITCH_Y",))
     gps_glitch_z: float = param("SIM_GPS1_GLTCH_Z", 0, "m", -1000, 1000, "GNSS altitude offset (up).",
                                 aliases=("SIM_GPS_GLITCH_Z",))
-    gps_freeze: int = param("SIM_GPS1_FREEZE", 0, "", 0, 1, "1: the receiver repeats its last solution "
-                            "(its time stamp too) instead of new ones. Not an ArduPilot parameter.",
+    gps_freeze: int = param("SIM_GPS1_FREEZE", 0, "", 0, 1, "1: the receiver repeats its last solution, "
+                            "stamped as new, instead of new ones. Not an ArduPilot parameter.",
                             integer=True, values=_OFF_ON)
     acc_bias_x: float = param("SIM_ACC1_BIAS_X", 0, "m/s²", -20, 20, "Accelerometer bias, body forward.")
     acc_bias_y: float = param("SIM_ACC1_BIAS_Y", 0, "m/s²", -20, 20, "Accelerometer bias, body right.")
@@ -143,8 +143,10 @@ class SensorFaults:
         f = self.params
         if f.gps_disable:
             return None
-        if f.gps_freeze:
-            return self._last_gnss if s is not None else None
+        if f.gps_freeze:  # the last solution again, stamped as new (a frozen receiver that looks alive)
+            if s is None or self._last_gnss is None:
+                return s
+            return self._last_gnss._replace(t_us=s.t_us)
         if s is not None and (f.gps_glitch_x or f.gps_glitch_y or f.gps_glitch_z):
             p = s.pos_ned_m
             s = s._replace(pos_ned_m=(p[0] + f.gps_glitch_x * self._m_per_deg_lat,
@@ -220,8 +222,9 @@ class FaultSchedule:
         self.next_us = round(self.events[self._next].t_s * 1e6) if self._next < len(self.events) else None
 
     @staticmethod
-    def check(events: Iterable[FaultEvent], names: Callable[[str], bool]) -> None:
-        """Raise ParamError for an event naming no parameter, or ValueError for a bad time or gust."""
+    def check(events: Iterable[FaultEvent], meta: Callable[[str], Any]) -> None:
+        """Raise ValueError for a bad time or gust, ParamError for an event naming no parameter (``meta``
+        raises it: the registry's) or a value the parameter refuses, before anything is scheduled."""
         for ev in events:
             if not (math.isfinite(ev.t_s) and ev.t_s >= 0.0):
                 raise ValueError(f"fault at t_s = {ev.t_s}: the time must be finite and >= 0")
@@ -229,5 +232,7 @@ class FaultSchedule:
                 v = ev.value
                 if not (isinstance(v, tuple) and len(v) == 3 and all(math.isfinite(x) for x in v) and v[1] > 0):
                     raise ValueError(f"gust at t_s = {ev.t_s}: needs (peak m/s, duration s > 0, from deg)")
-            elif not names(ev.param):
-                raise ParamError(ev.param, "no such parameter")
+            elif isinstance(ev.value, tuple):
+                raise ParamError(ev.param, f"value {ev.value!r} is not a number")
+            else:
+                meta(ev.param).check(ev.value)

@@ -28,6 +28,7 @@ from sitl.airframe import M300, Airframe
 from sitl.frames import enu_to_ned, flu_to_frd, pb_quat_to_ned_frd
 from sitl.realism import ground_effect_factor
 from sitl.vehicle_urdf import asset_path
+from sitl.wind import AIRBORNE_HEIGHT_M
 
 _CULL_HYSTERESIS_M = 0.2  # switch back on 0.2 m lower than off, so hovering at the line does not toggle
 
@@ -185,7 +186,7 @@ class QuadPhysics:
         wind = self.wind
         if wind is not None:
             height = self.pos_enu[2] - self.rest_height_m
-            wn, we, wd = wind.at(self.t_us, height, (vy, vx, -vz), height > 0.05)
+            wn, we, wd = wind.at(self.t_us, height, (vy, vx, -vz), height > AIRBORNE_HEIGHT_M)
             self.wind_enu_m_s = (we, wn, -wd)
         wx, wy, wz = self.wind_enu_m_s
         ax_, ay_, az_ = quat_rotate_inv(q_wxyz, (vx - wx, vy - wy, vz - wz))

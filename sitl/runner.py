@@ -174,10 +174,10 @@ class Simulation:
     def add_faults(self, events: list[FaultEvent]) -> None:
         """Schedule ``events`` (times in simulated s from boot) with those already scheduled and not yet due.
 
-        Raises ParamError for an event naming no parameter, ValueError for a bad time or gust,
-        before anything is scheduled.
+        Raises ParamError for an event naming no parameter or with a value it refuses, ValueError for
+        a bad time or gust, before anything is scheduled.
         """
-        FaultSchedule.check(events, lambda name: name in self.fcu.params)
+        FaultSchedule.check(events, self.fcu.params.meta)
         pending = self.schedule.events[len(self.schedule.applied):]
         applied = self.schedule.applied
         self.schedule = FaultSchedule([*pending, *events])

@@ -20,8 +20,10 @@ update, so a set over MAVLink takes effect at once:
   - spectra H_u(s) ∝ 1/(1 + τ_u s), H_v,w(s) ∝ (1 + √3 τ s)/(1 + τ s)², τ = L / V, with V the
     vehicle's speed through the mean wind (at least ``MIN_ADVECTION_M_S``).
 
-  Each filter is discretised exactly (zero-order hold on its white input, Van Loan's method) and
-  scaled so that its stationary output has the stated σ; the u, v components lie along and across
+  Each filter is discretised exactly for its continuous white input (Van Loan's method) and scaled so
+  that its stationary output has the stated σ; when the time constant changes (speed, height) the
+  state is mapped to the same point of the new stationary distribution, so σ holds while the
+  vehicle speeds up or slows down; the u, v components lie along and across
   the mean wind (north and east when there is none), w is vertical. Turbulence acts only while
   the vehicle is above the ground (ArduPilot's too), is updated at ``TURB_RATE_HZ`` and held in
   between: its bandwidth V/L is well below 1 Hz at these heights.
@@ -114,10 +116,12 @@ def dryden_scales(height_m: float) -> tuple[float, float, float]:
 
 
 @functools.lru_cache(maxsize=256)
-def _filter(order: int, tau_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(Φ, chol(Qd), c) of a unit-variance Dryden filter of ``order`` 1 (u) or 2 (v, w), time constant ``tau_s``.
+def _filter(order: int, tau_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Φ, chol(Qd), c, chol(P)) of a unit-variance Dryden filter of ``order`` 1 (u) or 2 (v, w), time
+    constant ``tau_s``.
 
-    x_{k+1} = Φ x_k + chol(Qd) n_k, n ~ N(0, I); output c·x has variance 1 in steady state.
+    x_{k+1} = Φ x_k + chol(Qd) n_k, n ~ N(0, I); output c·x has variance 1 in steady state; P is the
+    state's stationary covariance (to carry a state over to another time constant).
     """
     from scipy.linalg import expm, solve_discrete_lyapunov
 
@@ -140,9 +144,10 @@ def _filter(order: int, tau_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarr
     qd = phi @ e[:n, n:]
     qd = 0.5 * (qd + qd.T)
     p = solve_discrete_lyapunov(phi, qd)
+    p = 0.5 * (p + p.T)
     var = float(c @ p @ c)
     chol = np.linalg.cholesky(qd + 1e-300 * np.eye(n))
-    return phi, chol, c / math.sqrt(var)
+    return phi, chol, c / math.sqrt(var), np.linalg.cholesky(p)
 
 
 def _tau_key(tau_s: float) -> float:
@@ -158,6 +163,7 @@ class WindModel:
         self.rng = rng
         self.gusts: list[Gust] = []
         self._x = [np.zeros(1), np.zeros(2), np.zeros(2)]  # u, v, w filter states
+        self._tau = [0.0, 0.0, 0.0]  # the time constant each state was last stepped with
         self._period_us = 1_000_000 // TURB_RATE_HZ
         self._next_us = 0
         self._turb_ned: Vec3 = (0.0, 0.0, 0.0)
@@ -183,7 +189,9 @@ class WindModel:
         p = self.params
         if p.turbulence > 0.0:
             if t_us >= self._next_us:
-                self._next_us = t_us + self._period_us
+                self._next_us += self._period_us
+                if self._next_us <= t_us:  # a late first call, or a jump in time
+                    self._next_us = t_us + self._period_us
                 self._turb_ned = self._step_turbulence(height_m, (n, e, d), vel_ned_m_s) if airborne else (
                     0.0, 0.0, 0.0)
             tn, te, td = self._turb_ned
@@ -204,8 +212,17 @@ class WindModel:
         dt = 1.0 / TURB_RATE_HZ
         out = []
         for k, (order, length) in enumerate(((1, l_uv), (2, l_uv), (2, l_w))):
-            phi, chol, c = _filter(order, _tau_key(length / v_air), dt)
-            x = phi @ self._x[k] + chol @ self.rng.standard_normal(order)
+            tau = _tau_key(length / v_air)
+            phi, chol, c, lp = _filter(order, tau, dt)
+            x = self._x[k]
+            if tau != self._tau[k]:
+                if self._tau[k]:  # the same point of the distribution under the new time constant
+                    lp_old = _filter(order, self._tau[k], dt)[3]
+                    x = lp @ np.linalg.solve(lp_old, x)
+                else:  # the first step: start in the stationary distribution
+                    x = lp @ self.rng.standard_normal(order)
+                self._tau[k] = tau
+            x = phi @ x + chol @ self.rng.standard_normal(order)
             self._x[k] = x
             out.append(float(c @ x))
         sigma = self.params.turbulence

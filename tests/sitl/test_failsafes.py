@@ -117,3 +117,30 @@ def test_fence_breach_returns_inside_and_an_altitude_breach_is_capped(tmp_path):
         assert gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == MAV.MAV_RESULT_FAILED
         gcs.run_for(0.5)
         assert any("PreArm: outside the fence" in t for t in gcs.texts())
+
+
+@pytest.mark.parametrize(("options", "mode_after"), [(0, RTL), (8, LAND)])
+def test_a_failsafe_interrupts_a_landing_unless_fs_options_says_continue(options: int, mode_after: int):
+    from fcu.copter import Copter
+    from sitl.runner import SimConfig, Simulation
+    from sitl.server import sitl_defaults
+
+    sim = Simulation(SimConfig(seed=3), copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, "rtk")))
+    c = sim.fcu
+    try:
+        c.params.set("FS_OPTIONS", options)
+        c.params.set("BATT_LOW_TIMER", 1)
+        sim.run_until(lambda: c.prearm_check()[0], 40.0)
+        c.arm()
+        c.takeoff(8.0)
+        sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 30.0)
+        c.set_mode(LAND)
+        sim.run_for(1.0)
+        c.params.set("SIM_BATT_VOLTAGE", 44.0)
+        sim.run_until(lambda: any("Battery failsafe: low" in t for _, t in c.statustext), 5.0)
+        sim.run_for(0.2)
+        assert c.modes.number == mode_after and c.armed
+        if options:
+            assert any("continuing the landing" in t for _, t in c.statustext)
+    finally:
+        sim.close()

@@ -44,6 +44,10 @@ class _Params:
 
     def __init__(self) -> None:
         self.saves = 0
+        self.listeners: list = []
+
+    def subscribe(self, listener) -> None:  # the runner listens for SIM_PRESET
+        self.listeners.append(listener)
 
     def save(self, storage) -> None:
         self.saves += 1

@@ -212,6 +212,8 @@ def test_a_fault_schedule_sets_parameters_and_starts_gusts_at_their_times(hoveri
         sim.add_faults([FaultEvent(t + 1.0, "SIM_NOPE", 1.0)])
     with pytest.raises(ValueError, match="gust"):
         sim.add_faults([FaultEvent(t + 1.0, "gust", (5.0, 0.0, 0.0))])
+    with pytest.raises(ParamError, match="SIM_ENGINE_MUL: value 2 is outside"):
+        sim.add_faults([FaultEvent(t + 1.0, "SIM_ENGINE_MUL", 2.0)])  # refused now, not mid-flight
     sim.add_faults([FaultEvent(t + 0.5, "SIM_WIND_SPD", 2.0), FaultEvent(t + 1.0, "gust", (4.0, 2.0, 0.0)),
                     FaultEvent(t + 3.5, "SIM_WIND_SPD", 0.0)])
     sim.run_for(0.49)

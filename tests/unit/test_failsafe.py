@@ -75,3 +75,16 @@ def test_fence_breaches_act_once_in_flight_and_clear_inside_the_margin():
     m2 = FailsafeMonitor(p)
     assert m2.update(inputs(0.0, rel=(0.0, 31.0, -5.0)))[0].action == Action.BRAKE
     assert FailsafeMonitor(FailsafeParams()).update(inputs(0.0, rel=(1e4, 0.0, -500.0))) == []  # fence off
+
+
+def test_a_breach_acts_again_twenty_metres_further_out_and_lands_a_hundred_metres_out():
+    p = FailsafeParams(fence_enable=1, fence_type=2, fence_radius=30, fence_action=1)
+    m = FailsafeMonitor(p)
+    assert m.update(inputs(0.0, rel=(31.0, 0.0, -5.0)))[0].action == Action.RTL
+    assert m.update(inputs(1.0, rel=(50.0, 0.0, -5.0))) == []  # within the 20 m backup
+    (t,) = m.update(inputs(2.0, rel=(51.5, 0.0, -5.0)))
+    assert t.kind == "fence" and t.action == Action.RTL and "again" in t.text
+    assert m.update(inputs(3.0, rel=(70.0, 0.0, -5.0))) == []
+    (t,) = m.update(inputs(4.0, rel=(131.0, 0.0, -5.0)))
+    assert t.action == Action.LAND and "landing" in t.text
+    assert m.update(inputs(5.0, rel=(200.0, 0.0, -5.0))) == []  # given up: the landing is not called off

@@ -46,9 +46,17 @@ def test_height_profiles_follow_ardupilots_definitions() -> None:
 def test_each_dryden_filter_has_unit_stationary_variance(order: int, tau: float) -> None:
     from scipy.linalg import solve_discrete_lyapunov
 
-    phi, chol, c = _filter(order, tau, 1.0 / TURB_RATE_HZ)
+    dt = 1.0 / TURB_RATE_HZ
+    phi, chol, c, lp = _filter(order, tau, dt)
     p = solve_discrete_lyapunov(phi, chol @ chol.T)
     assert float(c @ p @ c) == pytest.approx(1.0, rel=1e-9)
+    assert np.allclose(lp @ lp.T, p, rtol=1e-9)
+    # The output's autocorrelation is Dryden's: e^{-t/τ} (first order), e^{-t/τ}(1 - t/2τ) (second order).
+    for lag in (5, 50, 300):
+        t = lag * dt
+        rho = float(c @ np.linalg.matrix_power(phi, lag) @ p @ c)
+        want = math.exp(-t / tau) * (1.0 if order == 1 else 1.0 - t / (2.0 * tau))
+        assert rho == pytest.approx(want, abs=1e-6)
 
 
 def test_turbulence_has_the_set_sigma_the_vertical_ratio_and_its_correlation_time() -> None:
@@ -71,6 +79,27 @@ def test_turbulence_has_the_set_sigma_the_vertical_ratio_and_its_correlation_tim
     u = turb[:, 0] - turb[:, 0].mean()
     rho = float(np.dot(u[:-lag], u[lag:]) / np.dot(u, u))
     assert rho == pytest.approx(math.exp(-1.0), abs=0.12)
+
+
+def test_turbulence_keeps_its_sigma_while_the_vehicle_speeds_up() -> None:
+    """Hover 20 s, speed up to 12 m/s in 5 s, hold: σ of every component stays the set one (the filter's
+    state carried over to each new time constant, not rescaled)."""
+    h, sigma = 10.0, 1.0
+    step_us = 1_000_000 // TURB_RATE_HZ
+    samples = []
+    for seed in range(30):
+        m = WindModel(WindParams(turbulence=sigma), np.random.default_rng(seed))
+        for i in range(3000):
+            t = i * step_us * 1e-6
+            v = 0.0 if t < 20.0 else min(12.0, (t - 20.0) / 5.0 * 12.0)
+            w = m.at(i * step_us, h, (v, 0.0, 0.0), airborne=True)
+            if t >= 22.5:
+                samples.append(w)
+    a = np.array(samples)
+    ratio = dryden_scales(h)[2]
+    assert a[:, 0].std() == pytest.approx(sigma, rel=0.25)
+    assert a[:, 1].std() == pytest.approx(sigma, rel=0.25)
+    assert a[:, 2].std() == pytest.approx(sigma * ratio, rel=0.25)
 
 
 def test_turbulence_is_zero_on_the_ground_and_deterministic_for_a_seed() -> None:
