@@ -32,6 +32,13 @@ benchmarks measure it; "realistic" is the case to move to (issue 11 leaves that 
   σ off by ±35 % at 1σ), 0 reports the model's true σ.
 - ``SIM_MAG_MOT_X/Y/Z`` (mGauss/A, ArduPilot SITL's names): the motors' current adds this field per
   ampere (body FRD). Realistic: (0, 0, 0.5), 25 mGauss at 50 A (5 % of the earth's field).
+- ``SIM_ACC_SCAL`` and ``SIM_GYR_SCAL`` (σ, fraction) and ``SIM_IMU_MISAL`` (σ, rad): each axis's scale
+  factor error and the sensor frame's misalignment to the body, drawn once per seed (unit draws,
+  scaled live). Realistic: 0.3 %, 0.3 % and 0.002 rad (0.1°), a factory-calibrated MEMS IMU; with the
+  turn-on biases ``SIM_GYR_BIAS_ON`` 0.0017 rad/s (0.1 °/s) and ``SIM_ACC_BIAS_ON`` 0.05 m/s², what a
+  user's calibration leaves.
+- ``SIM_GPS_RTK_DRFT`` (m): an RTK-fixed solution's slow error (Gauss-Markov, 600 s, σ per horizontal
+  axis, 1.5× vertically: the base station's and the atmosphere's residuals). Realistic: 0.01 m.
 - ``SIM_BARO_GND`` (m): the rotors' downwash raises the static pressure under them near the ground, so
   the baro reads low: by this at touchdown with hover thrust, less linearly to nothing at two rotor
   diameters up, in proportion to thrust (our simple model). Realistic: 0.3 m.
@@ -53,12 +60,15 @@ GROUND_EFFECT_MAX = 1.3
 PRESETS: dict[int, dict[str, float]] = {
     0: {"SIM_MOT_VREF": 0.0, "SIM_GND_EFFECT": 0, "SIM_VIB_ACC": 0.0, "SIM_VIB_GYR": 0.0, "SIM_GPS_FLT_PH": 0.0,
         "SIM_GPS_ACC_ERR": 0.0, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.0,
-        "SIM_BARO_GND": 0.0},
+        "SIM_BARO_GND": 0.0, "SIM_ACC_SCAL": 0.0, "SIM_GYR_SCAL": 0.0, "SIM_IMU_MISAL": 0.0,
+        "SIM_GYR_BIAS_ON": 0.0, "SIM_ACC_BIAS_ON": 0.0, "SIM_GPS_RTK_DRFT": 0.0},
     1: {"SIM_MOT_VREF": 50.0, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02, "SIM_GPS_FLT_PH": 2.0,
         "SIM_GPS_ACC_ERR": 0.3, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.5,
-        "SIM_BARO_GND": 0.3},
+        "SIM_BARO_GND": 0.3, "SIM_ACC_SCAL": 0.003, "SIM_GYR_SCAL": 0.003, "SIM_IMU_MISAL": 0.002,
+        "SIM_GYR_BIAS_ON": 0.0017, "SIM_ACC_BIAS_ON": 0.05, "SIM_GPS_RTK_DRFT": 0.01},
 }
 FLOAT_ERR_TC_S = 10.0
+RTK_DRIFT_TC_S = 600.0
 ACC_ERR_TC_S = 60.0
 
 
@@ -89,6 +99,12 @@ class RealismParams:
                              "forward, per ampere.")
     mag_mot_y: float = param("SIM_MAG_MOT_Y", 0, "mGauss/A", -100, 100, "The same, body right.")
     mag_mot_z: float = param("SIM_MAG_MOT_Z", 0, "mGauss/A", -100, 100, "The same, body down.")
+    acc_scal: float = param("SIM_ACC_SCAL", 0, "", 0, 0.1, "Sigma of each accelerometer axis's scale-factor error.")
+    gyr_scal: float = param("SIM_GYR_SCAL", 0, "", 0, 0.1, "Sigma of each gyro axis's scale-factor error.")
+    imu_misal: float = param("SIM_IMU_MISAL", 0, "rad", 0, 0.1, "Sigma of the IMU frame's misalignment to the "
+                             "body, per axis.")
+    gps_rtk_drift: float = param("SIM_GPS_RTK_DRFT", 0, "m", 0, 1, "Sigma of an RTK-fixed solution's slow error "
+                                 "(600 s), per horizontal axis; 1.5x vertically.")
     baro_gnd: float = param("SIM_BARO_GND", 0, "m", 0, 5, "Baro reading low by this at touchdown under hover "
                             "thrust (rotor downwash), to nothing two rotor diameters up.")
 
@@ -114,12 +130,31 @@ class ImuRealism:
         # each rotor's line on each axis has its own fixed share (a direction of its imbalance)
         d = rng.normal(size=(4, 3))
         self._dir = [tuple(float(v) for v in row / np.linalg.norm(row)) for row in d]
+        u = rng.standard_normal(9)
+        self._scale_a_unit = (float(u[0]), float(u[1]), float(u[2]))
+        self._scale_g_unit = (float(u[3]), float(u[4]), float(u[5]))
+        self._misal_unit = (float(u[6]), float(u[7]), float(u[8]))
         self.clipped_total = 0
+
+    def _sensor_frame(self, v: list[float], scale_sigma: float, unit: tuple[float, float, float]) -> list[float]:
+        """``v`` as the misaligned, mis-scaled sensor sees it: (I + S)(v + m × v), m small (rad)."""
+        p = self.params
+        if p.imu_misal:
+            m0, m1, m2 = (p.imu_misal * x for x in self._misal_unit)
+            v = [v[0] + m1 * v[2] - m2 * v[1], v[1] + m2 * v[0] - m0 * v[2], v[2] + m0 * v[1] - m1 * v[0]]
+        if scale_sigma:
+            k = scale_sigma
+            v = [v[0] * (1.0 + k * unit[0]), v[1] * (1.0 + k * unit[1]), v[2] * (1.0 + k * unit[2])]
+        return v
 
     def apply(self, s: ImuSample, omega: list[float] | tuple[float, ...]) -> ImuSample:
         p = self.params
         a = list(s.accel_frd_m_s2)
         g = list(s.gyro_frd_rad_s)
+        shaped = bool(p.imu_misal or p.acc_scal or p.gyr_scal)
+        if shaped:
+            a = self._sensor_frame(a, p.acc_scal, self._scale_a_unit)
+            g = self._sensor_frame(g, p.gyr_scal, self._scale_g_unit)
         if p.vib_acc or p.vib_gyr:
             dt = s.dt_us * 1e-6
             lines = [0.0, 0.0, 0.0]
@@ -146,7 +181,7 @@ class ImuRealism:
             if abs(g[j]) >= lim_g:
                 g[j] = math.copysign(lim_g, g[j])
                 clipped += 1
-        if not (clipped or p.vib_acc or p.vib_gyr):
+        if not (clipped or shaped or p.vib_acc or p.vib_gyr):
             return s
         self.clipped_total += clipped
         return s._replace(accel_frd_m_s2=(a[0], a[1], a[2]), gyro_frd_rad_s=(g[0], g[1], g[2]), clipped=clipped)
@@ -167,19 +202,26 @@ class GnssRealism:
         self.floating_until_us: int | None = None
         self._float_err = [0.0, 0.0, 0.0]
         self._acc_x = float(rng.standard_normal())
+        self._drift = [float(x) for x in rng.standard_normal(3)]  # unit RTK drift, started stationary
         self._last_us: int | None = None
         self.float_episodes = 0
 
     def apply(self, s: GnssSample | None) -> GnssSample | None:
         p = self.params
-        if s is None or not (p.gps_float_ph or p.gps_acc_err):
+        if s is None or not (p.gps_float_ph or p.gps_acc_err or p.gps_rtk_drift):
             return s
         dt = 0.1 if self._last_us is None else max(0.0, (s.t_us - self._last_us) * 1e-6)
         self._last_us = s.t_us
-        n = self.rng.standard_normal(5)
+        n = self.rng.standard_normal(8)
         self._acc_x = _gm_step(self._acc_x, dt, ACC_ERR_TC_S, float(n[0]))
         h_acc, v_acc, fix = s.h_acc_m, s.v_acc_m, s.fix_type
         pos = s.pos_ned_m
+        dr = self._drift
+        for j in range(3):
+            dr[j] = _gm_step(dr[j], dt, RTK_DRIFT_TC_S, float(n[5 + j]))
+        if fix == 6 and p.gps_rtk_drift:
+            k = p.gps_rtk_drift
+            pos = (pos[0] + k * dr[0], pos[1] + k * dr[1], pos[2] + 1.5 * k * dr[2])
         if fix == 6 and p.gps_float_ph > 0:
             if self.floating_until_us is None and float(self.rng.random()) < p.gps_float_ph / 3600.0 * dt:
                 self.floating_until_us = s.t_us + round(float(self.rng.exponential(p.gps_float_s)) * 1e6)

@@ -99,3 +99,21 @@ def test_compass_interference_follows_current_and_the_baro_reads_low_near_the_gr
     assert baro_ground_error_m(p, 0.0, 1.0) == pytest.approx(-0.3)
     assert baro_ground_error_m(p, 2 * ROTOR_RADIUS_M, 1.0) == pytest.approx(-0.15)
     assert baro_ground_error_m(p, 5.0, 1.0) == 0.0 and baro_ground_error_m(p, 0.0, 0.0) == 0.0
+
+
+def test_scale_factor_and_misalignment_shape_the_samples_and_rtk_drifts_slowly():
+    from fcu.messages import GnssSample
+    from sitl.realism import GnssRealism
+
+    real = ImuRealism(RealismParams(acc_scal=0.01, imu_misal=0.01), np.random.default_rng(4), 400.0)
+    s = real.apply(ImuSample(0, (0.0, 0.0, 0.0), LEVEL, 2500), (0.0,) * 4)
+    a = np.array(s.accel_frd_m_s2)
+    assert np.linalg.norm(a) == pytest.approx(9.80665, rel=0.03)  # scaled by about 1 %, tilted by about 0.01 rad
+    assert 0.0 < math.hypot(a[0], a[1]) < 9.80665 * 0.03
+    assert s.clipped == 0 and s.accel_frd_m_s2 != LEVEL
+    g = GnssRealism(RealismParams(gps_rtk_drift=0.01), np.random.default_rng(6))
+    xs = [g.apply(GnssSample(i * 100_000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.02, 0.035, 0.02, 6, 24)).pos_ned_m[0]
+          for i in range(600)]  # 60 s: a drift of 600 s hardly moves
+    assert 0.0 < abs(xs[0]) < 0.05 and abs(xs[-1] - xs[0]) < 0.01
+    std = GnssSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.7, 1.2, 0.1, 3, 18)
+    assert g.apply(std).pos_ned_m == (0.0, 0.0, 0.0)  # standard GNSS: its own profile's drift only
