@@ -12,19 +12,34 @@ estimate (``health()`` itself is too dear to call every tick).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from fcu.estimation.interface import Estimator, SensorInputs
 from fcu.messages import BaroSample, GnssSample, MagSample, VehicleState
+from fcu.params import param
 from fcu.vibration import VibrationMonitor
 
 ESTIMATE_STALE_US = 100_000  # an estimate older than this is not flown on
 _Z3 = (0.0, 0.0, 0.0)
 
 
+@dataclass
+class InsParams:
+    """Inertial sensor parameters (ArduPilot's INS_* names)."""
+
+    accel_filter: float = param("INS_ACCEL_FILTER", 20, "Hz", 0, 256, "Low-pass (two poles) on the estimated "
+                                "acceleration that the arm's gravity compensation and reaction force use, against "
+                                "vibration; 0: unfiltered. The estimator itself integrates the raw samples.")
+
+
 class Ahrs:
     """Sensors in, estimate out. ``hal`` is the board; ``period_s`` the main-loop period."""
 
-    def __init__(self, hal, estimator: Estimator, period_s: float) -> None:
+    def __init__(self, hal, estimator: Estimator, period_s: float, ins: InsParams | None = None) -> None:
+        self.ins = ins if ins is not None else InsParams()
+        self.accel_filtered_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)  # INS_ACCEL_FILTER'ed
+        self._af1 = [0.0, 0.0, 0.0]
+        self._af2 = [0.0, 0.0, 0.0]
         self.hal = hal
         self.estimator = estimator
         self.period_s = period_s
@@ -70,6 +85,20 @@ class Ahrs:
             self.nonfinite_estimates += 1
         else:
             self.est = est
+            self._filter_accel(est.accel_ned_m_s2)
+
+    def _filter_accel(self, a: tuple[float, float, float]) -> None:
+        """Two cascaded first-order low-passes at INS_ACCEL_FILTER (Hz) over the main-loop period."""
+        hz = self.ins.accel_filter
+        if hz <= 0.0:
+            self.accel_filtered_ned_m_s2 = a
+            return
+        k = 1.0 - math.exp(-2.0 * math.pi * hz * self.dt)
+        f1, f2 = self._af1, self._af2
+        for j in range(3):
+            f1[j] += k * (a[j] - f1[j])
+            f2[j] += k * (f1[j] - f2[j])
+        self.accel_filtered_ned_m_s2 = (f2[0], f2[1], f2[2])
 
     def usable(self, now_us: int) -> bool:
         """Valid (aligned) and fresh: the loops may fly on it."""

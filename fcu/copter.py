@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from fcu.ahrs import Ahrs
+from fcu.ahrs import Ahrs, InsParams
 from fcu.arm.gripper import GripperParams, GripResult, GripState
 from fcu.arm.servo_manager import ArmMode, ArmParams, ArmResult
 from fcu.control.attitude import AttitudeParams
@@ -165,6 +165,7 @@ class Copter:
         self.arm_params = reg.add_group(ArmParams(), "Robotic arm, the manipulator (ARM)")
         self.grip_params = reg.add_group(GripperParams(), "Gripper (GRIP)")
         self.fs_params = reg.add_group(FailsafeParams(), "Failsafes: ground station, battery, geofence")
+        self.ins_params = reg.add_group(InsParams(), "Inertial sensors (INS)")
         groups = [reg.add_group(group, title) for title, group in mavlink_param_groups(hal.link_channels())]
         self.mav_params, self.stream_rates = groups[0], groups[1:]
         board_groups = getattr(hal, "param_groups", None)
@@ -187,7 +188,7 @@ class Copter:
 
         # ---- the parts
         self.controller: FlightController = PidCascade(self.psc, self.atc, self.rat)
-        self.ahrs = Ahrs(hal, self._make_estimator(), _MAIN_PERIOD_S)
+        self.ahrs = Ahrs(hal, self._make_estimator(), _MAIN_PERIOD_S, self.ins_params)
         self.motors = Motors(self.mot, hal.write_motors)
         self._servo_pwm: dict[int, int] = {}
         self.payload = Payload(self.arm_params, self.grip_params, self._write_servos,
@@ -581,7 +582,10 @@ class Copter:
 
     def _task_manipulator(self) -> None:
         now = self.hal.now_us()
-        out = self.payload.update_manip(now, self.hal.read_joints(), self.est, self._flight_phase(now))
+        # The arm's apparent gravity from the INS_ACCEL_FILTER'ed acceleration: raw, the rotors' vibration
+        # would shake its gravity compensation and the reaction force it feeds to the thrust loop.
+        est = self.est._replace(accel_ned_m_s2=self.ahrs.accel_filtered_ned_m_s2)
+        out = self.payload.update_manip(now, self.hal.read_joints(), est, self._flight_phase(now))
         self.torque_ff_frd_nm = out.torque_ff_frd_nm
         self.controller.set_external_force(out.force_ned_n)
         self.arm_replies.extend(self.payload.take_manip_replies())

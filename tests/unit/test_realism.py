@@ -117,3 +117,21 @@ def test_scale_factor_and_misalignment_shape_the_samples_and_rtk_drifts_slowly()
     assert 0.0 < abs(xs[0]) < 0.05 and abs(xs[-1] - xs[0]) < 0.01
     std = GnssSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.7, 1.2, 0.1, 3, 18)
     assert g.apply(std).pos_ned_m == (0.0, 0.0, 0.0)  # standard GNSS: its own profile's drift only
+
+
+def test_ins_accel_filter_takes_the_rotor_line_out_of_the_arms_acceleration():
+    from fcu.ahrs import Ahrs, InsParams
+    from fcu.hal import NullHal
+
+    ahrs = Ahrs(NullHal(), None, 0.0025, InsParams(accel_filter=20.0))
+    out = []
+    for i in range(2000):  # 5 s at 400 Hz: 1 m/s² steady plus a 3 m/s² line at 64 Hz
+        t = i * 0.0025
+        ahrs._filter_accel((1.0 + 3.0 * math.sin(2 * math.pi * 64 * t), 0.0, 0.0))
+        out.append(ahrs.accel_filtered_ned_m_s2[0])
+    tail = np.array(out[1000:])
+    assert tail.mean() == pytest.approx(1.0, abs=0.02)  # the steady part passes
+    assert (tail.max() - tail.min()) / 2 < 0.4  # the line: 3 m/s² down to an eighth (two poles at 20 Hz)
+    ahrs.ins.accel_filter = 0.0
+    ahrs._filter_accel((5.0, 0.0, 0.0))
+    assert ahrs.accel_filtered_ned_m_s2 == (5.0, 0.0, 0.0)  # 0: unfiltered
