@@ -26,7 +26,7 @@ from fcu.geometry import quat_rotate, quat_rotate_inv
 from fcu.messages import Vec3, VehicleState
 from sitl.airframe import M300, Airframe
 from sitl.frames import enu_to_ned, flu_to_frd, pb_quat_to_ned_frd
-from sitl.realism import ground_effect_factor
+from sitl.realism import ground_effect_factor, rotor_inertia_torque_frd
 from sitl.vehicle_urdf import asset_path
 from sitl.wind import AIRBORNE_HEIGHT_M
 
@@ -90,6 +90,7 @@ class QuadPhysics:
 
         self.t_us = 0
         self.omega = [0.0, 0.0, 0.0, 0.0]
+        self._omega_prev = (0.0, 0.0, 0.0, 0.0)
         self.pwm = [airframe.pwm_min_us] * 4
         self._lag = math.exp(-self.dt / airframe.motor_time_constant_s)
         self._rotors = airframe.rotor_positions_frd()
@@ -198,6 +199,12 @@ class QuadPhysics:
         f_w = quat_rotate(q_wxyz, (dx, dy, fz + dz))
         ex = self.external_force_enu_n
         f_w = (f_w[0] + ex[0], f_w[1] + ex[1], f_w[2] + ex[2])
+        if real is not None and real.rotor_j > 0.0:
+            bx, by, bz = quat_rotate_inv(q_wxyz, self.angvel_enu)  # body FLU rates
+            gx, gy, gz = rotor_inertia_torque_frd(real.rotor_j, (s0, s1, s2, s3), (w0, w1, w2, w3), self._omega_prev,
+                                                  self.dt, (bx, -by, -bz))
+            tx, ty, tz = tx + gx, ty + gy, tz + gz
+        self._omega_prev = (w0, w1, w2, w3)
         t_w = quat_rotate(q_wxyz, (tx, -ty, -tz))
         c = self.client
         body = self.body

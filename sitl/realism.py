@@ -39,6 +39,10 @@ benchmarks measure it; "realistic" is the case to move to (issue 11 leaves that 
   user's calibration leaves.
 - ``SIM_GPS_RTK_DRFT`` (m): an RTK-fixed solution's slow error (Gauss-Markov, 600 s, σ per horizontal
   axis, 1.5× vertically: the base station's and the atmosphere's residuals). Realistic: 0.01 m.
+- ``SIM_ROTOR_J`` (kg·m²): each rotor's (propeller and motor bell) moment of inertia about its axis. The
+  body feels its spin-up as a yaw torque J·Σ s_i dω_i/dt and its angular momentum as a gyroscopic torque
+  −Ω × H when it rotates (Ω the body rate, H = Σ J ω_i along each rotor's spin). Realistic: 0.0017, a
+  50 g 21-inch propeller (m L²/12 ≈ 0.0012) with its motor's bell.
 - ``SIM_BARO_GND`` (m): the rotors' downwash raises the static pressure under them near the ground, so
   the baro reads low: by this at touchdown with hover thrust, less linearly to nothing at two rotor
   diameters up, in proportion to thrust (our simple model). Realistic: 0.3 m.
@@ -61,11 +65,11 @@ PRESETS: dict[int, dict[str, float]] = {
     0: {"SIM_MOT_VREF": 0.0, "SIM_GND_EFFECT": 0, "SIM_VIB_ACC": 0.0, "SIM_VIB_GYR": 0.0, "SIM_GPS_FLT_PH": 0.0,
         "SIM_GPS_ACC_ERR": 0.0, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.0,
         "SIM_BARO_GND": 0.0, "SIM_ACC_SCAL": 0.0, "SIM_GYR_SCAL": 0.0, "SIM_IMU_MISAL": 0.0,
-        "SIM_GYR_BIAS_ON": 0.0, "SIM_ACC_BIAS_ON": 0.0, "SIM_GPS_RTK_DRFT": 0.0},
+        "SIM_GYR_BIAS_ON": 0.0, "SIM_ACC_BIAS_ON": 0.0, "SIM_GPS_RTK_DRFT": 0.0, "SIM_ROTOR_J": 0.0},
     1: {"SIM_MOT_VREF": 50.0, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02, "SIM_GPS_FLT_PH": 2.0,
         "SIM_GPS_ACC_ERR": 0.3, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.5,
         "SIM_BARO_GND": 0.3, "SIM_ACC_SCAL": 0.003, "SIM_GYR_SCAL": 0.003, "SIM_IMU_MISAL": 0.002,
-        "SIM_GYR_BIAS_ON": 0.0017, "SIM_ACC_BIAS_ON": 0.05, "SIM_GPS_RTK_DRFT": 0.01},
+        "SIM_GYR_BIAS_ON": 0.0017, "SIM_ACC_BIAS_ON": 0.05, "SIM_GPS_RTK_DRFT": 0.01, "SIM_ROTOR_J": 0.0017},
 }
 FLOAT_ERR_TC_S = 10.0
 RTK_DRIFT_TC_S = 600.0
@@ -105,6 +109,8 @@ class RealismParams:
                              "body, per axis.")
     gps_rtk_drift: float = param("SIM_GPS_RTK_DRFT", 0, "m", 0, 1, "Sigma of an RTK-fixed solution's slow error "
                                  "(600 s), per horizontal axis; 1.5x vertically.")
+    rotor_j: float = param("SIM_ROTOR_J", 0, "kg·m²", 0, 0.1, "Each rotor's moment of inertia: spin-up yaw "
+                           "torque and gyroscopic torque (0: none).")
     baro_gnd: float = param("SIM_BARO_GND", 0, "m", 0, 5, "Baro reading low by this at touchdown under hover "
                             "thrust (rotor downwash), to nothing two rotor diameters up.")
 
@@ -117,6 +123,21 @@ def ground_effect_factor(height_m: float) -> float:
     if r >= 1.0:
         return GROUND_EFFECT_MAX
     return min(GROUND_EFFECT_MAX, 1.0 / (1.0 - r * r))
+
+
+def rotor_inertia_torque_frd(j: float, spin_sign: tuple[float, ...], omega: tuple[float, ...],
+                             omega_prev: tuple[float, ...], dt_s: float, body_rate_frd: tuple[float, float, float]
+                             ) -> tuple[float, float, float]:
+    """The torque on the body (FRD, N·m) of rotors of inertia ``j`` (kg·m²): the spin-up reaction and −Ω × H.
+
+    Rotor i spins about FRD z with the sign −s_i (``spin_sign``, the sign of its drag torque on the body
+    in the mixer's convention), at ``omega`` (rad/s, ``omega_prev`` one step of ``dt_s`` earlier); the
+    body turns at ``body_rate_frd`` (rad/s).
+    """
+    spin_up = j / dt_s * sum(s * (w - w0) for s, w, w0 in zip(spin_sign, omega, omega_prev, strict=True))
+    hz = -j * sum(s * w for s, w in zip(spin_sign, omega, strict=True))
+    ox, oy, _ = body_rate_frd
+    return (-oy * hz, ox * hz, spin_up)
 
 
 class ImuRealism:

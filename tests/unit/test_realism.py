@@ -135,3 +135,21 @@ def test_ins_accel_filter_takes_the_rotor_line_out_of_the_arms_acceleration():
     ahrs.ins.accel_filter = 0.0
     ahrs._filter_accel((5.0, 0.0, 0.0))
     assert ahrs.accel_filtered_ned_m_s2 == (5.0, 0.0, 0.0)  # 0: unfiltered
+
+
+def test_rotor_inertia_gives_the_spin_up_reaction_and_the_gyroscopic_torque():
+    from sitl.realism import rotor_inertia_torque_frd
+
+    signs = (1.0, 1.0, -1.0, -1.0)
+    # Rotors 1 and 2 speed up by 10 rad/s in 1 ms: the body yaws with them, J·20/0.001.
+    _, _, tz = rotor_inertia_torque_frd(0.002, signs, (510.0, 510.0, 500.0, 500.0), (500.0,) * 4, 0.001,
+                                        (0.0, 0.0, 0.0))
+    assert tz == pytest.approx(0.002 * 20.0 / 0.001)
+    # Balanced rotors: no net momentum, no gyroscopic torque however the body turns.
+    assert rotor_inertia_torque_frd(0.002, signs, (500.0,) * 4, (500.0,) * 4, 0.001, (1.0, 1.0, 0.0)) == (
+        0.0, 0.0, 0.0)
+    # Net momentum H along FRD z (rotors 3, 4 faster: H = -J Σ s_i ω_i = +0.002·40): rolling at p gives
+    # the torque +p·H about y (Ω × H = (q H, -p H, 0), the torque is its opposite).
+    gx, gy, _ = rotor_inertia_torque_frd(0.002, signs, (500.0, 500.0, 520.0, 520.0), (500.0, 500.0, 520.0, 520.0),
+                                         0.001, (0.5, 0.0, 0.0))
+    assert gx == 0.0 and gy == pytest.approx(0.5 * 0.002 * 40.0)
