@@ -48,6 +48,8 @@ _BATT_ACTIONS = {0: Action.NONE, 1: Action.LAND, 2: Action.RTL, 3: Action.RTL, 4
 _FENCE_ACTIONS = {0: Action.NONE, 1: Action.RTL, 2: Action.LAND, 4: Action.BRAKE}
 FS_OPT_CONTINUE_AUTO_GCS = 2  # FS_OPTIONS bit 1 (ArduCopter's FailsafeOption GCS_CONTINUE_IF_AUTO)
 FS_OPT_CONTINUE_LANDING = 8  # FS_OPTIONS bit 3 (CONTINUE_IF_LANDING): a landing goes on whatever the failsafe
+_BATT_ACT_VALUES = ((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"), (4, "SmartRTL or LAND"),
+                    (5, "terminate"), (6, "auto DO_LAND_START or RTL"), (7, "BRAKE or LAND"))
 FENCE_ALT = 1
 FENCE_CIRCLE = 2
 FENCE_BACKUP_M = 20.0  # a breach acts again 20 m further out (ArduPilot's AC_Fence backup distances)
@@ -80,13 +82,9 @@ class FailsafeParams:
     batt_low_timer: float = param("BATT_LOW_TIMER", 10, "s", 0, 120, "How long the voltage must stay below a "
                                   "threshold before the failsafe (0 disables the voltage checks, as ArduPilot's).")
     batt_fs_low_act: int = param("BATT_FS_LOW_ACT", 0, "", 0, 7, "Action at low battery.", integer=True,
-                                 values=((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"),
-                                         (4, "SmartRTL or LAND"), (5, "terminate"), (6, "auto DO_LAND_START or RTL"),
-                                         (7, "BRAKE or LAND")))
+                                 values=_BATT_ACT_VALUES)
     batt_fs_crt_act: int = param("BATT_FS_CRT_ACT", 0, "", 0, 7, "Action at critical battery.", integer=True,
-                                 values=((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"),
-                                         (4, "SmartRTL or LAND"), (5, "terminate"), (6, "auto DO_LAND_START or RTL"),
-                                         (7, "BRAKE or LAND")))
+                                 values=_BATT_ACT_VALUES)
     fence_enable: int = param("FENCE_ENABLE", 0, "", 0, 1, "Geofence on.", integer=True,
                               values=((0, "off"), (1, "on")))
     fence_type: int = param("FENCE_TYPE", 3, "", 1, 3, "Bitmask: 1 maximum altitude, 2 circle about home "
@@ -230,25 +228,19 @@ class FailsafeMonitor:
         self._why = ""
         timer_us = p.batt_low_timer * US_PER_S
         voltage_checks = v is not None and p.batt_low_timer > 0
-        # critical first
-        if voltage_checks and p.batt_crt_volt > 0 and v < p.batt_crt_volt:
-            self._crt_since = now if self._crt_since is None else self._crt_since
-            if now - self._crt_since > timer_us:
-                self._why = f"{v:.1f} V below {p.batt_crt_volt:g} V"
-                return 2
-        else:
-            self._crt_since = None
-        if remaining is not None and p.batt_crt_mah > 0 and remaining < p.batt_crt_mah:
-            self._why = f"{remaining:.0f} mAh left, below {p.batt_crt_mah:g}"
-            return 2
-        if voltage_checks and p.batt_low_volt > 0 and v < p.batt_low_volt:
-            self._low_since = now if self._low_since is None else self._low_since
-            if now - self._low_since > timer_us:
-                self._why = f"{v:.1f} V below {p.batt_low_volt:g} V"
-                return 1
-        else:
-            self._low_since = None
-        if remaining is not None and p.batt_low_mah > 0 and remaining < p.batt_low_mah:
-            self._why = f"{remaining:.0f} mAh left, below {p.batt_low_mah:g}"
-            return 1
+        # critical first; a voltage must stay below its threshold for the timer, a capacity acts at once
+        for level, volt, mah, since in ((2, p.batt_crt_volt, p.batt_crt_mah, "_crt_since"),
+                                        (1, p.batt_low_volt, p.batt_low_mah, "_low_since")):
+            if voltage_checks and volt > 0 and v < volt:
+                t0 = getattr(self, since)
+                if t0 is None:
+                    setattr(self, since, now)
+                elif now - t0 > timer_us:
+                    self._why = f"{v:.1f} V below {volt:g} V"
+                    return level
+            else:
+                setattr(self, since, None)
+            if remaining is not None and mah > 0 and remaining < mah:
+                self._why = f"{remaining:.0f} mAh left, below {mah:g}"
+                return level
         return 0
