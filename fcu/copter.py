@@ -127,6 +127,9 @@ class SystemParams:
                               values=tuple((n, r.name) for n, r in sorted(MODE_TABLE.items())))
 
 
+HEALTH_PERIOD_US = 100_000  # how often the position failsafe reads the estimator's flags, µs
+
+
 class CommandError(ValueError):
     """A command was refused; the message says why (sent to the GCS as STATUSTEXT / result).
 
@@ -209,6 +212,8 @@ class Copter:
         self.failsafe = FailsafeMonitor(self.fs_params)
         self.position_ok = False  # the estimate has a horizontal position (refreshed by the supervisor task)
         self.velocity_ok = False  # ... and a measured or dead-reckoned velocity
+        self._health_flags = 0
+        self._health_flags_us: int | None = None
         self.rc = RcInput()
         self.home_ned_m: Vec3 | None = None
         self.home_yaw_rad = 0.0
@@ -374,8 +379,15 @@ class Copter:
 
     def _horizontal_position_ok(self) -> bool:
         """The estimate is valid and has a horizontal position (EKF_POS_HORIZ_ABS: GNSS fused lately);
-        refreshes :attr:`velocity_ok` too (not yet fallen back to a constant position)."""
-        flags = self.estimator.health().flags
+        refreshes :attr:`velocity_ok` too (not yet fallen back to a constant position). The estimator's
+        health costs tens of µs, so its flags are read at most every ``HEALTH_PERIOD_US`` (the flags
+        themselves change on 1 s time-outs)."""
+        now = self.hal.now_us()
+        last = self._health_flags_us
+        if last is None or not 0 <= now - last < HEALTH_PERIOD_US:
+            self._health_flags = self.estimator.health().flags
+            self._health_flags_us = now
+        flags = self._health_flags
         self.velocity_ok = self.est.valid and not flags & EKF_CONST_POS_MODE
         return self.est.valid and bool(flags & EKF_POS_HORIZ_ABS)
 

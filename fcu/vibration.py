@@ -23,29 +23,41 @@ class VibrationMonitor:
     """Vibration levels (m/s², per FRD axis) and the clip count of the primary IMU."""
 
     def __init__(self) -> None:
-        self._floor: list[float] | None = None
-        self._sq = [0.0, 0.0, 0.0]
+        self._f: tuple[float, float, float] | None = None  # the floor (low-frequency part), m/s²
+        self._sq = (0.0, 0.0, 0.0)  # the mean square of the rest, (m/s²)²
         self.clipping = 0
+        self._dt_us = 0
+        self._kf = self._kl = 0.0
 
     def update(self, s: ImuSample) -> None:
-        self.clipping += s.clipped
-        a = s.accel_frd_m_s2
-        if not (math.isfinite(a[0]) and math.isfinite(a[1]) and math.isfinite(a[2])) or s.dt_us <= 0:
+        """Take one IMU sample (called at the IMU rate: kept to a few operations)."""
+        if s.clipped:
+            self.clipping += s.clipped
+        a0, a1, a2 = s.accel_frd_m_s2
+        if s.dt_us != self._dt_us:
+            if s.dt_us <= 0:
+                return
+            dt = s.dt_us * 1e-6
+            self._dt_us = s.dt_us
+            self._kf = 1.0 - math.exp(-2.0 * math.pi * FLOOR_HZ * dt)
+            self._kl = 1.0 - math.exp(-2.0 * math.pi * LEVEL_HZ * dt)
+        f = self._f
+        if f is None:
+            if math.isfinite(a0 + a1 + a2):
+                self._f = (a0, a1, a2)
             return
-        dt = s.dt_us * 1e-6
-        kf = min(1.0, 2.0 * math.pi * FLOOR_HZ * dt)
-        kl = min(1.0, 2.0 * math.pi * LEVEL_HZ * dt)
-        fl = self._floor
-        if fl is None:
-            self._floor = [a[0], a[1], a[2]]
-            return
-        sq = self._sq
-        for j in range(3):
-            fl[j] += kf * (a[j] - fl[j])
-            d = a[j] - fl[j]
-            sq[j] += kl * (d * d - sq[j])
+        kf, kl = self._kf, self._kl
+        f0 = f[0] + kf * (a0 - f[0])
+        f1 = f[1] + kf * (a1 - f[1])
+        f2 = f[2] + kf * (a2 - f[2])
+        d0, d1, d2 = a0 - f0, a1 - f1, a2 - f2
+        q = self._sq
+        sq = (q[0] + kl * (d0 * d0 - q[0]), q[1] + kl * (d1 * d1 - q[1]), q[2] + kl * (d2 * d2 - q[2]))
+        if math.isfinite(sq[0] + sq[1] + sq[2]):  # a non-finite sample is skipped, never kept
+            self._f, self._sq = (f0, f1, f2), sq
 
     @property
     def levels(self) -> tuple[float, float, float]:
         """Vibration level per axis, m/s²."""
-        return (math.sqrt(self._sq[0]), math.sqrt(self._sq[1]), math.sqrt(self._sq[2]))
+        q = self._sq
+        return (math.sqrt(q[0]), math.sqrt(q[1]), math.sqrt(q[2]))

@@ -130,6 +130,10 @@ class SensorFaults:
         f = self.params
         if s is None or (f.acc_fail_mask | f.gyr_fail_mask) & 1:
             return None
+        if not (f.imu_freeze or f.acc_bias_x or f.acc_bias_y or f.acc_bias_z or f.gyr_bias_x or f.gyr_bias_y
+                or f.gyr_bias_z):
+            self._last_imu = s
+            return s
         if f.imu_freeze:
             return self._last_imu._replace(t_us=s.t_us) if self._last_imu is not None else s
         if f.acc_bias_x or f.acc_bias_y or f.acc_bias_z or f.gyr_bias_x or f.gyr_bias_y or f.gyr_bias_z:

@@ -185,10 +185,12 @@ class QuadPhysics:
         q_wxyz = (q[3], q[0], q[1], q[2])
         vx, vy, vz = self.vel_enu
         wind = self.wind
-        if wind is not None:
+        if wind is not None and (wind.params.speed or wind.params.turbulence or wind.gusts):
             height = self.pos_enu[2] - self.rest_height_m
             wn, we, wd = wind.at(self.t_us, height, (vy, vx, -vz), height > AIRBORNE_HEIGHT_M)
             self.wind_enu_m_s = (we, wn, -wd)
+        elif wind is not None:
+            self.wind_enu_m_s = (0.0, 0.0, 0.0)  # still air (and no work for the wind model this step)
         wx, wy, wz = self.wind_enu_m_s
         ax_, ay_, az_ = quat_rotate_inv(q_wxyz, (vx - wx, vy - wy, vz - wz))
         cq, cl = af.drag_quad_n_per_m2s2, af.drag_lin_n_per_m_s

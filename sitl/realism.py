@@ -59,6 +59,7 @@ from fcu.messages import GnssSample, ImuSample, MagSample
 from fcu.params import param
 
 GRAVITY_M_S2 = 9.80665
+_RAD_PER_DEG = math.pi / 180.0
 ROTOR_RADIUS_M = 0.2667  # a 21-inch (533 mm) propeller
 GROUND_EFFECT_MAX = 1.3
 PRESETS: dict[int, dict[str, float]] = {
@@ -170,6 +171,15 @@ class ImuRealism:
 
     def apply(self, s: ImuSample, omega: list[float] | tuple[float, ...]) -> ImuSample:
         p = self.params
+        if not (p.vib_acc or p.vib_gyr or p.imu_misal or p.acc_scal or p.gyr_scal):
+            # the common case (ideal sensors): only the range to check, in as few operations as it takes
+            la = p.acc_range * GRAVITY_M_S2
+            lg = p.gyr_range * _RAD_PER_DEG
+            a0, a1, a2 = s.accel_frd_m_s2
+            g0, g1, g2 = s.gyro_frd_rad_s
+            if (-la < a0 < la and -la < a1 < la and -la < a2 < la
+                    and -lg < g0 < lg and -lg < g1 < lg and -lg < g2 < lg):
+                return s
         a = list(s.accel_frd_m_s2)
         g = list(s.gyro_frd_rad_s)
         shaped = bool(p.imu_misal or p.acc_scal or p.gyr_scal)
