@@ -40,7 +40,8 @@ def test_cases_are_taken_as_listed(tmp_path: Path) -> None:
 
 def test_shipped_examples_load() -> None:
     sizes = {p.stem: len(load_spec(p).runs) for p in sorted((MISSIONS / "campaigns").glob("*.toml"))}
-    assert sizes == {"estimator_seeds": 8, "faults_turbulence": 16, "model_mismatch": 15, "wind_sweep": 24}
+    assert sizes == {"estimator_seeds": 8, "faults_turbulence": 16, "model_mismatch": 15, "realism": 6,
+                     "wind_sweep": 24}
 
 
 CASES_HEAD = HEAD.replace('name = "t"', 'name = "t"\ncombine = "cases"')
