@@ -128,6 +128,9 @@ def _add_sitl_parser(sub: Any, full: bool = True) -> None:
     s.add_argument("--package", type=_arg_type(srv.parse_package), default="held", metavar="held|none|N,E",
                    help="the package (arm vehicle): held in the gripper (default), none, or on the ground N,E metres "
                         "north and east of home")
+    s.add_argument("--preset", choices=list(srv.PRESET_NAMES), default=None,
+                   help="the simulator's SIM_PRESET at start: ideal (all realism models off) or realistic "
+                        "(docs/simulator.md); default: as stored (ideal on a first start)")
     s.add_argument("--record", type=Path, default=None, metavar="DIR",
                    help="at the end, write the flight's truth (truth.csv, fcu_log.csv, sim.json) to DIR")
 
@@ -140,7 +143,8 @@ def _sitl(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="quadarm sitl: %(message)s", stream=sys.stderr)
     return run_sitl(SitlOptions(speedup=args.speedup, home=home, heading_deg=heading, vehicle=args.vehicle,
                                 gui=args.gui, tcp=args.tcp, udp_out=args.udp_out, storage=args.storage,
-                                seed=args.seed, gnss=args.gnss, package=args.package, record=args.record))
+                                seed=args.seed, gnss=args.gnss, package=args.package, record=args.record,
+                                preset=args.preset))
 
 
 # ---------------------------------------------------------------------- ground-station commands

@@ -589,6 +589,10 @@ class SitlOptions:
     gnss: str = "rtk"  # GNSS receiver profile: "rtk" or "standard"
     package: str = "held"  # "held" in the gripper, "none", or "N,E": on the ground, metres north and east of home
     record: Path | None = None  # folder for the flight's truth, written at the end (sitl/record.py)
+    preset: str | None = None  # SIM_PRESET at start: "ideal" or "realistic" (None: as stored, ideal by default)
+
+
+PRESET_NAMES = {"ideal": 0, "realistic": 1}  # --preset → SIM_PRESET (sitl/realism.py)
 
 
 def sitl_defaults(hal: SimHal, gnss_profile: str) -> dict[str, float]:
@@ -659,8 +663,13 @@ def build_simulation(opts: SitlOptions) -> Simulation:
     package = package_config(opts.package) if arm else None
     cfg = SimConfig(physics=physics, gnss_profile=opts.gnss, seed=opts.seed, package=package, home=opts.home,
                     heading_deg=opts.heading_deg)
-    return Simulation(cfg, copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, opts.gnss)),
-                      storage=storage)
+    sim = Simulation(cfg, copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, opts.gnss)),
+                     storage=storage)
+    if opts.preset is not None:
+        if opts.preset not in PRESET_NAMES:
+            raise ValueError(f"preset {opts.preset!r} is not one of {', '.join(PRESET_NAMES)}")
+        sim.fcu.params.set("SIM_PRESET", PRESET_NAMES[opts.preset])  # and with it the realism parameters
+    return sim
 
 
 def _start_line(server: SitlServer, opts: SitlOptions) -> str:

@@ -52,3 +52,16 @@ def test_the_realistic_preset_shows_vibration_over_mavlink_and_thrust_follows_th
         assert abs(gcs.sim.physics.truth().pos_ned_m[2] - z0) < 0.2
         gcs.set_param("SIM_PRESET", 0)
         assert c.params.get("SIM_VIB_ACC") == 0.0
+
+
+def test_quadarm_sitl_preset_option_sets_sim_preset_and_its_models(tmp_path):
+    from sitl.server import SitlOptions, build_simulation
+
+    sim = build_simulation(SitlOptions(vehicle="rigid", storage=tmp_path / "s", preset="realistic"))
+    try:
+        p = sim.fcu.params
+        assert (p.get("SIM_PRESET"), p.get("SIM_VIB_ACC"), p.get("SIM_ROTOR_J")) == (1, 3.0, 0.0017)
+    finally:
+        sim.close()
+    with pytest.raises(ValueError, match="preset 'kind' is not one of ideal, realistic"):
+        build_simulation(SitlOptions(vehicle="rigid", storage=tmp_path / "t", preset="kind"))
