@@ -160,7 +160,7 @@ class SensorFaults:
         return s
 
     def baro(self, s: BaroSample | None) -> BaroSample | None:
-        from sitl.sensors import isa_altitude_m, isa_pressure_pa
+        from sitl.sensors import baro_offset
 
         f = self.params
         if s is None:
@@ -174,7 +174,7 @@ class SensorFaults:
             return self._last_baro._replace(t_us=s.t_us) if self._last_baro is not None else s
         if self._baro_offset_m:
             off = self._baro_offset_m
-            s = s._replace(pressure_pa=isa_pressure_pa(isa_altitude_m(s.pressure_pa) + off), alt_m=s.alt_m + off)
+            s = baro_offset(s, off)
         self._last_baro = s
         return s
 

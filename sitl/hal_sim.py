@@ -17,7 +17,7 @@ from fcu.messages import BaroSample, BatterySample, GnssSample, ImuSample, Joint
 from quadarm_common.files import atomic_write_bytes
 from sitl.physics import QuadPhysics
 from sitl.realism import baro_ground_error_m, mag_interference
-from sitl.sensors import isa_altitude_m, isa_pressure_pa
+from sitl.sensors import baro_offset
 
 LINK_CHANNELS = 4  # ground-station links: channel 0 is UDP out, 1-3 take TCP clients (sitl/server.py)
 LINK_TX_LIMIT = 1 << 20  # bytes queued per channel before writes are dropped (a full radio buffer)
@@ -129,7 +129,7 @@ class SimHal:
             ph = self.physics
             err = baro_ground_error_m(r, ph.pos_enu[2], sum(ph.rotor_thrust_n) / self.hover_thrust_n)
             if err:
-                s = s._replace(pressure_pa=isa_pressure_pa(isa_altitude_m(s.pressure_pa) + err), alt_m=s.alt_m + err)
+                s = baro_offset(s, err)
         return s if self.faults is None else self.faults.baro(s)
 
     def read_mag(self) -> MagSample | None:

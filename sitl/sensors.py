@@ -607,6 +607,11 @@ def isa_altitude_m(pressure_pa: float) -> float:
     )
 
 
+def baro_offset(s: BaroSample, offset_m: float) -> BaroSample:
+    """The sample as a barometer reading ``offset_m`` (m) higher would give it: pressure and altitude both."""
+    return s._replace(pressure_pa=isa_pressure_pa(isa_altitude_m(s.pressure_pa) + offset_m), alt_m=s.alt_m + offset_m)
+
+
 def isa_temperature_c(alt_amsl_m: float) -> float:
     """ISA air temperature, °C, at altitude ``alt_amsl_m`` (m, troposphere)."""
     return ISA_SEA_LEVEL_TEMPERATURE_K - ISA_LAPSE_RATE_K_M * alt_amsl_m - KELVIN_AT_0_C
