@@ -2,10 +2,17 @@
 
     python bench/estimator.py --gnss rtk --json
     python bench/estimator.py --gnss standard --json
+    python bench/estimator.py --gnss rtk --preset realistic --json
+
+``--preset realistic`` flies the simulator's realistic sensors and vehicle (SIM_PRESET 1: vibration,
+RTK drift and float episodes, scale and misalignment errors, turn-on biases, ground effect, ...), the
+case issue 11's targets are set for; ``--set NAME=VALUE`` changes a parameter after the preset (an
+ablation: ``--set SIM_VIB_ACC=0``).
 
 Flies the delivery path with the 15-state ESKF in the loop (AHRS_EKF_TYPE 3) and
 reports estimation error (position, velocity, roll/pitch, yaw) over the flight after
-arming, closed-loop tracking of the path (truth against reference), the simulated
+arming, the receiver's own position error over the same flight (each fix against the truth at its
+time of validity), closed-loop tracking of the path (truth against reference), the simulated
 time from boot to arm-ready, and the cost of an IMU prediction and of a GNSS update,
 measured by replaying the flight's recorded sensor inputs into a fresh filter. Prints
 a JSON object as the last line, writes plots of estimate against truth, and updates
@@ -15,6 +22,8 @@ docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import bisect
 import math
 import statistics
 import sys
@@ -33,9 +42,16 @@ from fcu.estimation.eskf import Eskf
 from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec
 from gcs_tools.report import plot_tracking
 from sitl.scenarios import DeliveryConfig, fly_path
+from sitl.server import PRESET_NAMES as PRESETS
 
 
-def run(gnss: str, seed: int) -> tuple[dict, dict]:
+# Issue 11's targets for the realistic RTK profile with vibration: the filter adds no error to the
+# receiver's, and the closed loop tracks the delivery path within 10 mm per horizontal axis, 15 mm vertically.
+TARGETS = {"pos_over_gnss": 1.2, "track_xy_m": 0.010, "track_z_m": 0.015}
+
+
+def run(gnss: str, seed: int, preset: str = "ideal", overrides: dict[str, float] | None = None) -> tuple[dict, dict]:
+    """Fly the path once; ``preset`` is the simulator's SIM_PRESET by name, ``overrides`` parameters set after it."""
     series: dict[str, list] = {"t": [], "p_err": [], "v_err": [], "tilt_err": [], "yaw_err": [], "est": [], "pos": []}
     inputs_log: list = []
     armed_at = [None]
@@ -59,10 +75,20 @@ def run(gnss: str, seed: int) -> tuple[dict, dict]:
     sim = Simulation(SimConfig(physics=PhysicsConfig(start_enu_m=(start[0], start[1], 0.0), payload=True),
                                sensors=True, seed=seed, gnss_profile=gnss))
     c = sim.fcu
+    c.params.set("SIM_PRESET", PRESETS[preset])
+    for name, value in (overrides or {}).items():
+        c.params.set(name, value)
+    truth_t: list[int] = []
+    truth_p: list[tuple] = []
+    truth_q: list[tuple] = []
 
     def observe(s) -> None:
         if not c.armed:
             return
+        truth_t.append(s.t_us)
+        tr = s.physics.truth()
+        truth_p.append(tr.pos_ned_m)
+        truth_q.append(tr.att_q)
         if armed_at[0] is None:
             armed_at[0] = s.t_us
         tr, e = s.physics.truth(), c.est
@@ -85,10 +111,16 @@ def run(gnss: str, seed: int) -> tuple[dict, dict]:
         return math.sqrt(sum(sum(x * x for x in r) for r in rows) / max(1, len(rows)))
 
     track = rec.rms()
+    gnss_err = receiver_error(inputs_log, truth_t, truth_p)
     cost = replay_cost(inputs_log, c.ekf_params)
     result = {
         "gnss": gnss,
+        "preset": preset,
         "pos_rms_m": round(rms(series["p_err"]), 4),
+        "pos_rms_axis_m": {k: round(math.sqrt(statistics.fmean(e[i] ** 2 for e in series["p_err"])), 4)
+                           for i, k in enumerate("xyz")},
+        "gnss_rms_m": round(rms(gnss_err), 4),
+        "pos_over_gnss": round(rms(series["p_err"]) / max(1e-9, rms(gnss_err)), 3),
         "vel_rms_m_s": round(rms(series["v_err"]), 4),
         "att_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in series["tilt_err"])), 4),
         "yaw_rms_deg": round(math.sqrt(statistics.fmean(x * x for x in series["yaw_err"])), 4),
@@ -99,7 +131,23 @@ def run(gnss: str, seed: int) -> tuple[dict, dict]:
         "wall_s": round(wall, 2),
     }
     sim.close()
-    return result, {"series": series, "rec": rec}
+    return result, {"series": series, "rec": rec, "inputs": inputs_log, "truth": (truth_t, truth_p, truth_q),
+                    "params": dataclasses.asdict(c.ekf_params)}
+
+
+def receiver_error(inputs_log: list, truth_t: list[int], truth_p: list[tuple]) -> list[tuple]:
+    """The receiver's own position error (fix minus truth at the fix's time of validity, m, NED) for every fix
+    whose time of validity falls in the armed flight."""
+    out = []
+    seen = set()
+    for inputs in inputs_log:
+        g = inputs.gnss
+        if g is None or g.t_us in seen or not truth_t or not truth_t[0] <= g.t_us <= truth_t[-1]:
+            continue
+        seen.add(g.t_us)
+        k = min(bisect.bisect_left(truth_t, g.t_us), len(truth_t) - 1)
+        out.append(tuple(a - b for a, b in zip(g.pos_ned_m, truth_p[k], strict=True)))
+    return out
 
 
 def replay_cost(inputs_log: list, params) -> dict:
@@ -152,31 +200,56 @@ def plot(data: dict, out: Path, gnss: str) -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--gnss", default="rtk", choices=("rtk", "standard"))
+    ap.add_argument("--preset", default="ideal", choices=tuple(PRESETS),
+                    help="the simulator's sensor and vehicle realism (SIM_PRESET)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a parameter set after the preset (repeatable), e.g. SIM_VIB_ACC=0")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "estimator")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args(argv)
-    result, data = run(args.gnss, args.seed)
-    images = plot(data, args.out, args.gnss)
+    overrides = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        try:
+            overrides[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            ap.error(f"--set {item!r}: expected NAME=VALUE with a number")
+    result, data = run(args.gnss, args.seed, args.preset, overrides)
+    if overrides:
+        result["overrides"] = overrides
+    images = plot(data, args.out, args.gnss if args.preset == "ideal" else f"{args.gnss}_{args.preset}")
+    r = result
+    t = r["track_rms_m"]
+    checks = [("ESKF position error / the receiver's own", r["pos_over_gnss"], TARGETS["pos_over_gnss"]),
+              ("tracking RMS x", t["x"], TARGETS["track_xy_m"]), ("tracking RMS y", t["y"], TARGETS["track_xy_m"]),
+              ("tracking RMS z", t["z"], TARGETS["track_z_m"])]
+    result["targets"] = {name: {"value": v, "target": f"<= {lim:g}", "met": v <= lim} for name, v, lim in checks}
+    for name, v, lim in checks:
+        print(f"{name}: {v:g} (target <= {lim:g}: {'met' if v <= lim else 'NOT met'})", file=sys.stderr)
     if not args.no_doc:
-        r = result
-        update_doc_section(f"estimator:{args.gnss}", "\n".join([
-            f"## Estimator: ESKF in the loop, GNSS {args.gnss}",
+        key = f"estimator:{args.gnss}" if args.preset == "ideal" else f"estimator:{args.gnss}:{args.preset}"
+        cmd = f"python bench/estimator.py --gnss {args.gnss}" + ("" if args.preset == "ideal" else
+                                                                 f" --preset {args.preset}") + " --json"
+        update_doc_section(key, "\n".join([
+            f"## Estimator: ESKF in the loop, GNSS {args.gnss}, {args.preset} sensors",
             "",
-            f"`python bench/estimator.py --gnss {args.gnss} --json` (seed {args.seed}; {machine_note()})",
+            f"`{cmd}` (seed {args.seed}; {machine_note()})",
             "",
-            "| figure | value |",
-            "|---|---|",
-            f"| position error RMS (3-D) | {r['pos_rms_m']:.4f} m |",
-            f"| velocity error RMS (3-D) | {r['vel_rms_m_s']:.4f} m/s |",
-            f"| roll/pitch error RMS | {r['att_rms_deg']:.3f}° |",
-            f"| yaw error RMS | {r['yaw_rms_deg']:.3f}° |",
-            f"| tracking RMS x / y / z (truth vs reference) | {r['track_rms_m']['x']:.4f} / "
-            f"{r['track_rms_m']['y']:.4f} / {r['track_rms_m']['z']:.4f} m |",
-            f"| boot to arm-ready (simulated) | {r['arm_ready_s']:.2f} s |",
-            f"| IMU predict | {r['us_per_predict']:.1f} µs |",
-            f"| GNSS update (beyond a predict) | {r['us_per_gnss_update']:.1f} µs |",
+            "| figure | value | target (issue 11, realistic sensors) |",
+            "|---|---|---|",
+            f"| position error RMS (3-D) | {r['pos_rms_m']:.4f} m | |",
+            f"| the receiver's own position error RMS (3-D) | {r['gnss_rms_m']:.4f} m | |",
+            *(f"| {name} | {v:.4g} | ≤ {lim:g}: {'met' if v <= lim else 'not met'} |" for name, v, lim in checks),
+            f"| velocity error RMS (3-D) | {r['vel_rms_m_s']:.4f} m/s | |",
+            f"| roll/pitch error RMS | {r['att_rms_deg']:.3f}° | |",
+            f"| yaw error RMS | {r['yaw_rms_deg']:.3f}° | |",
+            f"| boot to arm-ready (simulated) | {r['arm_ready_s']:.2f} s | |",
+            f"| IMU predict | {r['us_per_predict']:.1f} µs | |",
+            f"| GNSS update (beyond a predict) | {r['us_per_gnss_update']:.1f} µs | |",
             "",
             "Errors over the whole flight after arming, estimate minus truth:",
             "",

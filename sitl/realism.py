@@ -17,7 +17,9 @@ benchmarks measure it; "realistic" is the case to move to (issue 11 leaves that 
   propeller), capped at 1.3 (z ≤ ~0.13 m, where the formula stops holding).
 - ``SIM_VIB_ACC`` (m/s²) and ``SIM_VIB_GYR`` (rad/s): vibration at the rotors' own frequencies, the
   amplitude at hover speed of each rotor's line on each axis, growing with the speed squared (an
-  imbalance force), plus broadband noise of a quarter of that σ (structure, airflow). Realistic:
+  imbalance force), plus broadband noise of a quarter of that σ (structure, airflow), high-passed at
+  20 Hz (two first-order stages): a bounded oscillation of the mount has no acceleration at DC,
+  where white noise would integrate to a velocity random walk the vehicle does not make. Realistic:
   3 m/s² and 0.02 rad/s, a well-mounted flight controller (ArduPilot's vibration guide counts below
   15 m/s² as good, above 30 m/s² as bad).
 - ``SIM_ACC_RANGE`` (g) and ``SIM_GYR_RANGE`` (deg/s): each axis saturates at the sensor's range and
@@ -75,6 +77,7 @@ PRESETS: dict[int, dict[str, float]] = {
 FLOAT_ERR_TC_S = 10.0
 RTK_DRIFT_TC_S = 600.0
 ACC_ERR_TC_S = 60.0
+VIB_BROADBAND_HZ = 20.0  # the broadband vibration's high-pass corner (structural modes lie above it), Hz
 
 
 @dataclass
@@ -157,6 +160,27 @@ class ImuRealism:
         self._scale_g_unit = (float(u[3]), float(u[4]), float(u[5]))
         self._misal_unit = (float(u[6]), float(u[7]), float(u[8]))
         self.clipped_total = 0
+        # broadband high-pass state, accelerometer x/y/z then gyro x/y/z
+        self._hp_x = [0.0] * 6
+        self._hp_y1 = [0.0] * 6
+        self._hp_y2 = [0.0] * 6
+
+    def _broadband(self, x: list[float], dt_s: float) -> list[float]:
+        """White unit draws high-passed by two first-order stages at ``VIB_BROADBAND_HZ``.
+
+        Vibration is the mount's bounded oscillation, so its acceleration (the second derivative of a
+        bounded displacement) and its rate (the derivative of a bounded angle) carry no power down
+        at DC: white noise there would be a velocity random walk the frame does not make.
+        """
+        k = 1.0 / (1.0 + 2.0 * math.pi * VIB_BROADBAND_HZ * dt_s)
+        xp, y1, y2 = self._hp_x, self._hp_y1, self._hp_y2
+        out = []
+        for i, xi in enumerate(x):
+            u = k * (y1[i] + xi - xp[i])
+            v = k * (y2[i] + u - y1[i])
+            xp[i], y1[i], y2[i] = xi, u, v
+            out.append(v)
+        return out
 
     def _sensor_frame(self, v: list[float], scale_sigma: float, unit: tuple[float, float, float]) -> list[float]:
         """``v`` as the misaligned, mis-scaled sensor sees it: (I + S)(v + m × v), m small (rad)."""
@@ -198,7 +222,7 @@ class ImuRealism:
                 lines[1] += k * di[1]
                 lines[2] += k * di[2]
             load = sum(w * w for w in omega) / (4.0 * self.hover_omega**2)
-            n = self.rng.standard_normal(6)
+            n = self._broadband(self.rng.standard_normal(6).tolist(), dt)
             for j in range(3):
                 a[j] += p.vib_acc * (lines[j] + 0.25 * load * n[j])
                 g[j] += p.vib_gyr * (lines[j] + 0.25 * load * n[3 + j])

@@ -49,6 +49,13 @@ one congruence that exploits the sparsity of H (see ``Eskf._apply_update``). Inn
 convention: the parameter is the gate in standard deviations × 100 (500 = 5σ); test
 ratio = innovation² / (gate² · S), a group is rejected when its largest ratio exceeds 1.
 
+GNSS rejected for ``GNSS_RESET_TIMEOUT_US`` (7 s, as EKF3) resets position and velocity onto it,
+except a position glitch: the position fails its gate while the receiver's velocity passes. A
+vehicle cannot change place without moving, so the receiver's position is the faulty one; the
+velocity-aided inertial position is kept (and the position flags drop, so the position failsafe
+acts) for up to ``GLITCH_HOLD_TIMEOUT_US`` before the reset. EKF3 resets onto such a glitch at the
+timeout when it is inside ``EK3_GLITCH_RAD`` (25 m).
+
 Pure: no clock reads and no I/O; every timeout uses sample timestamps (µs).
 """
 
@@ -143,6 +150,11 @@ GLITCH_TIMEOUT_US = 1_000_000  # GNSS rejected continuously this long -> EKF_GPS
 # Rejected continuously this long -> reset position/velocity to GNSS (ArduPilot EKF3
 # gpsRetryTimeNoTAS_ms = 7000 ms), µs
 GNSS_RESET_TIMEOUT_US = 7_000_000
+# A position glitch: GNSS position rejected while its velocity still passes its gate. The vehicle
+# cannot jump without moving, so the receiver's position is the faulty one and the velocity-aided
+# inertial position is kept, for up to this long before the reset above is allowed (a landing from
+# ~30 m at LAND_SPEED), µs.
+GLITCH_HOLD_TIMEOUT_US = 60_000_000
 BARO_OFS_TC_S = 10.0  # time constant of the baro-to-GNSS height offset tracked for the fallback, s
 HGT_TIMEOUT_US = 1_000_000  # no accepted height for this long -> vertical position flag drops, µs
 HGT_RESET_TIMEOUT_US = 5_000_000  # height rejected continuously this long -> reset to it, µs
@@ -228,8 +240,10 @@ class EkfParams:
         "EK3_GYRO_P_NSE", 5.0e-4, "rad/s/√Hz", 1e-5, 0.1,
         "Gyro white-noise density (process noise). PX4-SITL IMU is 3.39e-4; default inflated ~1.5x.")
     accel_noise: float = param(
-        "EK3_ACC_P_NSE", 6.0e-3, "m/s²/√Hz", 1e-4, 1.0,
-        "Accelerometer white-noise density (process noise). PX4-SITL IMU is 4e-3; default inflated 1.5x.")
+        "EK3_ACC_P_NSE", 0.1, "m/s²/√Hz", 1e-4, 1.0,
+        "Accelerometer process noise: the sensor's white noise (PX4-SITL IMU 4e-3) plus what the strapdown "
+        "model leaves out (vibration, sampling, scale errors). 0.1 was the best of 0.006-0.35 on the delivery "
+        "path, ideal and realistic sensors alike; ArduPilot's 0.35 m/s² per ~12 ms step is ~0.04.")
     gyro_bias_noise: float = param(
         "EK3_GBIAS_P_NSE", 6.0e-5, "rad/s²/√Hz", 1e-7, 1e-2,
         "Gyro bias random-walk density. PX4-SITL IMU is 3.88e-5; default inflated ~1.5x.")
@@ -243,8 +257,9 @@ class EkfParams:
         "EK3_VELNE_M_NSE", 0.05, "m/s", 0.01, 5.0,
         "Lower bound on the GNSS horizontal velocity σ; the receiver's s_acc is used when larger.")
     vel_d_noise: float = param(
-        "EK3_VELD_M_NSE", 0.07, "m/s", 0.01, 5.0,
-        "Lower bound on the GNSS vertical velocity σ; the receiver's s_acc is used when larger.")
+        "EK3_VELD_M_NSE", 0.03, "m/s", 0.01, 5.0,
+        "Lower bound on the GNSS vertical velocity σ; the receiver's s_acc is used when larger (0.03: an "
+        "RTK receiver's carrier-phase vertical velocity; 0.07 cost 3-5 mm of height tracking).")
     alt_noise: float = param(
         "EK3_ALT_M_NSE", 0.5, "m", 0.01, 10.0, "Baro height measurement σ.")
     mag_noise: float = param(
@@ -307,6 +322,7 @@ class EskfCounters:
     gnss_vel_fused: int = 0
     gnss_vel_rejected: int = 0
     gnss_resets: int = 0
+    gnss_glitches_held: int = 0  # position glitches (position rejected, velocity fused) kept out past the reset time
     hgt_fused: int = 0
     hgt_rejected: int = 0
     hgt_resets: int = 0
@@ -674,6 +690,7 @@ class Eskf:
         self._hgt_rej_start: int | None = None
         self._const_pos_hold = (0.0, 0.0)
         self._last_const_pos = _LONG_AGO_US
+        self._glitch_held = False
         self._vel_ratio = 0.0
         self._pos_ratio = 0.0
         self._hgt_ratio = 0.0
@@ -1353,10 +1370,18 @@ class Eskf:
             c.gnss_vel_rejected += 1
         if pos_ok and vel_ok:
             self._gnss_rej_start = None
+            self._glitch_held = False
         elif self._gnss_rej_start is None:
             self._gnss_rej_start = s.t_us
         elif s.t_us - self._gnss_rej_start > GNSS_RESET_TIMEOUT_US:
-            self._reset_to_gnss(s, zp, sp, sh, svh, svd, use_hgt)
+            # Velocity fused within the last second while the position fails: a position glitch, held
+            # out longer (GLITCH_HOLD_TIMEOUT_US); otherwise the inertial solution has drifted: reset.
+            glitch = not pos_ok and s.t_us - self._last_vel_fuse <= GNSS_TIMEOUT_US
+            if not glitch or s.t_us - self._gnss_rej_start > GLITCH_HOLD_TIMEOUT_US:
+                self._reset_to_gnss(s, zp, sp, sh, svh, svd, use_hgt)
+            elif not self._glitch_held:
+                self._glitch_held = True
+                c.gnss_glitches_held += 1
 
     def _reset_to_gnss(self, s: GnssSample, zp: Vec3, sp: float, sh: float, svh: float, svd: float,
                        use_hgt: bool) -> None:
@@ -1383,6 +1408,7 @@ class Eskf:
         if use_hgt:
             self._last_hgt_fuse = s.t_us
         self._gnss_rej_start = None
+        self._glitch_held = False
 
     def _fuse_baro(self, s: BaroSample) -> None:
         """Baro height: z = alt_m (up), h(x) = -p_D, H = -e_D.

@@ -178,6 +178,7 @@ class Sensors:
     gnss_stamp_on_arrival: bool = False  # the naive receiver driver: t_us = arrival time
     gnss_outages: tuple[Window, ...] = ()
     gnss_glitch: tuple[Window, Vec3] | None = None  # window and NED position offset (m)
+    gnss_vel_glitch: tuple[Window, Vec3] | None = None  # window and NED velocity offset (m/s)
     baro_std_m: float = 0.1
     baro_outages: tuple[Window, ...] = ()
     mag_std_gauss: float = 0.003
@@ -242,6 +243,8 @@ def simulate(truth: Truth, sensors: Sensors, params: EkfParams, seed: int,
         if sensors.gnss_glitch is not None and _inside(t_valid / T_US, (sensors.gnss_glitch[0],)):
             pos = pos + np.asarray(sensors.gnss_glitch[1])
         vel = truth.vel[k] + rng.standard_normal(3) * sensors.gnss_vel_std_m_s
+        if sensors.gnss_vel_glitch is not None and _inside(t_valid / T_US, (sensors.gnss_vel_glitch[0],)):
+            vel = vel + np.asarray(sensors.gnss_vel_glitch[1])
         stamp = k_arrive * dt_us if sensors.gnss_stamp_on_arrival else t_valid
         sp, sv = sensors.gnss_pos_std_m, sensors.gnss_vel_std_m_s
         gnss[k_arrive] = GnssSample(stamp, tuple(pos.tolist()), tuple(vel.tolist()), sp, 1.5 * sp, sv, 6, 20)
@@ -539,6 +542,37 @@ def test_gnss_glitch_is_gated_out() -> None:
     after = [row for row in log if row[0] > 17.0]
     assert all(not row[2] & EKF_GPS_GLITCHING and row[2] & EKF_POS_HORIZ_ABS for row in after)
     assert run.est.counters.gnss_resets == 0
+
+
+def test_long_position_glitch_with_consistent_velocity_is_held_out() -> None:
+    """A 20 m step in GNSS position lasting 14 s (past the 7 s reset time) while the receiver's velocity
+    agrees with the inertial one: no reset onto it; the position flags drop during it and return after."""
+    truth = static_truth(30.0)
+    sensors = Sensors(gnss_pos_std_m=0.3, gnss_glitch=((8.0, 22.0), (20.0, 0.0, 0.0)))
+    log: list[tuple[float, float, int]] = []
+
+    def hook(t_s: float, est: Eskf, state: VehicleState) -> None:
+        log.append((t_s, est.filter_state().pos_ned_m[0], est.health().flags))
+
+    run = simulate(truth, sensors, EkfParams(mag_declination=DECLINATION_RAD), seed=22, on_tick=hook)
+    assert run.est.counters.gnss_resets == 0
+    assert run.est.counters.gnss_glitches_held == 1
+    during = [row for row in log if 9.5 <= row[0] < 22.0]
+    assert max(abs(row[1]) for row in during) < 0.5  # the estimate never went to +20 m
+    assert not any(row[2] & EKF_POS_HORIZ_ABS for row in during if row[0] > 10.0)
+    assert all(row[2] & EKF_POS_HORIZ_ABS for row in log if row[0] > 24.0)
+
+
+def test_position_and_velocity_both_rejected_reset_after_the_timeout() -> None:
+    """The inertial solution is the one at fault when GNSS position and velocity both fail their gates:
+    after 7 s the filter resets onto the receiver (EKF3's behaviour)."""
+    truth = static_truth(20.0)
+    window = (8.0, 20.0)
+    sensors = Sensors(gnss_pos_std_m=0.3, gnss_glitch=(window, (20.0, 0.0, 0.0)),
+                      gnss_vel_glitch=(window, (30.0, 0.0, 0.0)))
+    run = simulate(truth, sensors, EkfParams(mag_declination=DECLINATION_RAD), seed=23)
+    assert run.est.counters.gnss_resets == 1  # onto the faulty receiver, 7 s into the fault
+    assert run.est.counters.gnss_glitches_held == 0
 
 
 def test_dropouts_never_produce_nan_and_flags_recover() -> None:

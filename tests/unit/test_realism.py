@@ -153,3 +153,22 @@ def test_rotor_inertia_gives_the_spin_up_reaction_and_the_gyroscopic_torque():
     gx, gy, _ = rotor_inertia_torque_frd(0.002, signs, (500.0, 500.0, 520.0, 520.0), (500.0, 500.0, 520.0, 520.0),
                                          0.001, (0.5, 0.0, 0.0))
     assert gx == 0.0 and gy == pytest.approx(0.5 * 0.002 * 40.0)
+
+
+def test_broadband_vibration_has_no_power_at_low_frequency():
+    """The mount's oscillation is bounded: below 2 Hz the vibration carries almost none of its power
+    (white noise would put 1 % there), above 40 Hz most of it."""
+    p = RealismParams(vib_acc=3.0)
+    real = ImuRealism(p, np.random.default_rng(3), 400.0)
+    n = 16000
+    out = np.empty(n)
+    for i in range(n):  # each line's phase held still: the lines add a constant, the mean removes it
+        real._phase = [0.0] * 4
+        s = real.apply(ImuSample(i * 2500, (0.0, 0.0, 0.0), LEVEL, 2500), (400.0,) * 4)
+        out[i] = s.accel_frd_m_s2[0]
+    spec = np.abs(np.fft.rfft(out - out.mean())) ** 2
+    freqs = np.fft.rfftfreq(n, 1 / 400.0)
+    low = spec[(freqs > 0) & (freqs < 2.0)].sum() / spec.sum()
+    high = spec[freqs > 40.0].sum() / spec.sum()
+    assert low < 1e-3
+    assert high > 0.7
