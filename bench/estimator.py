@@ -22,8 +22,8 @@ docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import bisect
+import dataclasses
 import math
 import statistics
 import sys
@@ -43,7 +43,6 @@ from fcu.geometry import quat_conj, quat_mul, quat_to_euler, quat_to_rotvec
 from gcs_tools.report import plot_tracking
 from sitl.scenarios import DeliveryConfig, fly_path
 from sitl.server import PRESET_NAMES as PRESETS
-
 
 # Issue 11's targets for the realistic RTK profile with vibration: the filter adds no error to the
 # receiver's, and the closed loop tracks the delivery path within 10 mm per horizontal axis, 15 mm vertically.

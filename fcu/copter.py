@@ -38,6 +38,8 @@ from fcu.estimation.eskf import EkfParams, Eskf
 from fcu.estimation.interface import EKF_CONST_POS_MODE, EKF_POS_HORIZ_ABS, Estimator, EstimatorHealth
 from fcu.estimation.truth import TruthEstimator
 from fcu.failsafe import (
+    FENCE_OPT_UNION,
+    FENCE_POLYGON,
     FS_OPT_CONTINUE_AUTO_GCS,
     FS_OPT_CONTINUE_LANDING,
     Action,
@@ -47,6 +49,7 @@ from fcu.failsafe import (
     Trigger,
     fence_breach,
 )
+from fcu.fence import PolyFence, ZoneDistance
 from fcu.geo import GeoPoint, geo_to_ned, ned_to_geo
 from fcu.geometry import quat_to_euler
 from fcu.log import FlightLog
@@ -170,7 +173,7 @@ class Copter:
         self.fs_params = reg.add_group(FailsafeParams(), "Failsafes: ground station, battery, geofence")
         self.ins_params = reg.add_group(InsParams(), "Inertial sensors (INS)")
         groups = [reg.add_group(group, title) for title, group in mavlink_param_groups(hal.link_channels())]
-        self.mav_params, self.stream_rates = groups[0], groups[1:]
+        self.mav_params, self.sign_params, self.stream_rates = groups[0], groups[1], groups[2:]
         board_groups = getattr(hal, "param_groups", None)
         for title, group in (board_groups() if board_groups is not None else ()):
             reg.add_group(group, title)
@@ -203,6 +206,10 @@ class Copter:
         problem = self.mission.load()
         if problem:
             self.param_problems.append(f"mission: {problem}")
+        self.polyfence = PolyFence(hal)  # the stored fence, MAVLink mission type FENCE (fcu/fence.py)
+        problem = self.polyfence.load()
+        if problem:
+            self.param_problems.append(f"fence: {problem}")
         self.auto = AutoMode(self.auto_params, self.wpnav, self.land_params, self.rtl_params,
                              lambda: self.mission.items, self)
         modes = [self.guided, self.land_mode, self.rtl, self.auto, *self._extra_modes]
@@ -236,7 +243,12 @@ class Copter:
         # ---- the ground-station side (imported here: it needs the vehicle built)
         from fcu.gcs import GcsServices
 
-        self.gcs = GcsServices(self, self.mav_params, self.stream_rates)
+        self.gcs = GcsServices(self, self.mav_params, self.stream_rates, self.sign_params)
+        self.gcs.missions.attach_fence(self.polyfence.store)  # mission_type FENCE: upload, download, clear
+        problem = self.gcs.signing.load()
+        if problem:
+            self.param_problems.append(f"signing: {problem}")
+            self.send_statustext(f"Signing: key store bad: {problem}", SEV_CRITICAL)
 
         self.TASKS = [
             # name, function, rate Hz, budget µs: the main loop, in data-flow order
@@ -630,13 +642,21 @@ class Copter:
         b = self.battery
         inp = FailsafeInputs(self.hal.now_us(), self.armed, self.flying, self.gcs.gcs_heartbeat_us,
                              None if b is None else b.voltage_v, None if b is None else b.consumed_mah,
-                             self._rel_home())
+                             self._rel_home(), self._fence_zone())
         for trig in self.failsafe.update(inp):
             cleared = trig.kind.endswith("cleared")
             self.send_statustext(trig.text, SEV_WARNING if cleared else SEV_CRITICAL)
             self.log.write("FS", (inp.now_us, trig.kind, trig.action.value))
             if not cleared:
                 self._failsafe_action(trig)
+
+    def _fence_zone(self) -> ZoneDistance | None:
+        """How far outside the stored fence's zones the estimate is (m; fcu/fence.py), when FENCE_TYPE has 4."""
+        fs = self.fs_params
+        if not (fs.fence_enable and fs.fence_type & FENCE_POLYGON and self.position_ok):
+            return None
+        p = self.est.pos_ned_m
+        return self.polyfence.distance(self.origin(), (p[0], p[1]), bool(fs.fence_options & FENCE_OPT_UNION))
 
     def _failsafe_action(self, trig: Trigger) -> None:
         """Turn a failsafe's action into a mode (or a disarm), as ArduCopter does."""
@@ -697,6 +717,7 @@ class Copter:
         if self._params_dirty:
             self._params_dirty = False
             self.params.save(self.hal)
+        self.gcs.signing.save_if_due()  # the signing timestamp, beside the parameters
 
     # ---------------------------------------------------------------- commands
     def prearm_check(self, health: EstimatorHealth | None = None) -> tuple[bool, str]:
@@ -709,6 +730,8 @@ class Copter:
                                                 manip_ok, manip_reason.removeprefix("PreArm: ")))
         if ok:
             ok, reason = self._failsafe_prearm()
+        if self.gcs.signing.store_fault:  # the key the operator set is lost: do not fly unsigned
+            ok, reason = False, "PreArm: signing key store bad, redo SETUP_SIGNING"
         return ok, reason
 
     def _failsafe_prearm(self) -> tuple[bool, str]:
@@ -726,6 +749,15 @@ class Copter:
             why = fence_breach(fs, self._rel_home() or (0.0, 0.0, 0.0), fs.fence_margin)
             if why is not None:
                 return False, f"PreArm: outside the fence: {why}"
+            if fs.fence_type & FENCE_POLYGON:
+                if self.polyfence.problem:
+                    return False, "PreArm: polygon fence invalid, upload it again"
+                zone = self._fence_zone()
+                if zone is None and self.polyfence.zone_count:
+                    return False, "PreArm: polygon fence needs the EKF origin"
+                why = fence_breach(fs, None, fs.fence_margin, zone)
+                if why is not None:
+                    return False, f"PreArm: fence: {why}"
         return True, ""
 
     def arm(self, force: bool = False) -> None:
@@ -917,6 +949,12 @@ class Copter:
         self.params.save(self.hal)
         self.param_problems += self.params.load(self.hal)
         self.mission.load()
+        self.polyfence.load()
+        if self.gcs.signing.on:
+            try:
+                self.gcs.signing.save()  # the timestamp goes on from here after the reboot
+            except OSError:
+                self.send_statustext("Signing: timestamp not saved", SEV_WARNING)
         self.ahrs.estimator = self._make_estimator()
         self.ahrs.est = self.ahrs.est._replace(valid=False)
         self.controller.reset()

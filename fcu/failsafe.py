@@ -9,11 +9,21 @@ Parameters keep ArduCopter's names, units, values and (where they fit this vehic
   a sag during a climb is not a failsafe; ArduCopter does the same with the raw voltage),
   ``BATT_LOW_MAH``, ``BATT_CRT_MAH`` (remaining capacity of ``BATT_CAPACITY``, at once),
   ``BATT_FS_LOW_ACT``, ``BATT_FS_CRT_ACT``; critical is checked before low, and each level acts once;
-- geofence: ``FENCE_ENABLE``, ``FENCE_TYPE`` (1 maximum altitude, 2 circle about home; polygons are
-  not built), ``FENCE_RADIUS``, ``FENCE_ALT_MAX``, ``FENCE_MARGIN``, ``FENCE_ACTION``. A breach acts
+- geofence: ``FENCE_ENABLE``, ``FENCE_TYPE`` (bitmask, ArduCopter's: 1 maximum altitude, 2 circle
+  about home, 4 the stored inclusion / exclusion polygons and circles; 8, the minimum altitude, is
+  not built), ``FENCE_RADIUS``, ``FENCE_ALT_MAX``, ``FENCE_MARGIN``, ``FENCE_ACTION``,
+  ``FENCE_OPTIONS`` (bit 1, value 2: the inclusion zones allow their union instead of their
+  intersection). The stored fence is uploaded as the MAVLink mission type FENCE
+  (:mod:`fcu.mission.fence`, checked whole before it replaces the old one; accepted while armed, as
+  ArduPilot does, and flown from the next failsafe update); the vehicle measures itself against it in
+  :mod:`fcu.fence` and passes the result in as :attr:`FailsafeInputs.fence_zone`: breached outside an
+  inclusion zone (outside all of them with FENCE_OPTIONS 2) or inside an exclusion zone. Every fence
+  type is a distance outside its limit (m; negative inside), all through the same path: a breach acts
   once, and again each 20 m further out (if a pilot or a script takes over and keeps going); 100 m
   outside the vehicle lands where it is (ArduCopter's AC_Fence backup and give-up distances); the
-  fence re-arms when the vehicle is back inside by ``FENCE_MARGIN``.
+  fence re-arms when the vehicle is back inside every fence by ``FENCE_MARGIN``, and arming needs the
+  vehicle inside by ``FENCE_MARGIN`` (ArduCopter clears a polygon breach on the boundary itself and has
+  no backup distance for it; here all fence types behave alike).
 
 :class:`FailsafeMonitor` is pure bookkeeping: each update takes the vehicle's view and returns the
 failsafes that have just triggered, with the action asked for; the vehicle (fcu/copter.py) turns an
@@ -28,6 +38,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
+from fcu.fence import ZoneDistance
 from fcu.params import param
 
 US_PER_S = 1_000_000
@@ -52,6 +63,8 @@ _BATT_ACT_VALUES = ((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL")
                     (5, "terminate"), (6, "auto DO_LAND_START or RTL"), (7, "BRAKE or LAND"))
 FENCE_ALT = 1
 FENCE_CIRCLE = 2
+FENCE_POLYGON = 4  # the stored inclusion / exclusion polygons and circles (ArduCopter's "Polygon")
+FENCE_OPT_UNION = 2  # FENCE_OPTIONS bit 1: the inclusion zones allow their union (AC_Fence INCLUSION_UNION)
 FENCE_BACKUP_M = 20.0  # a breach acts again 20 m further out (ArduPilot's AC_Fence backup distances)
 FENCE_GIVE_UP_M = 100.0  # this far outside, the vehicle lands where it is (ArduCopter's give-up distance)
 
@@ -87,20 +100,29 @@ class FailsafeParams:
                                  values=_BATT_ACT_VALUES)
     fence_enable: int = param("FENCE_ENABLE", 0, "", 0, 1, "Geofence on.", integer=True,
                               values=((0, "off"), (1, "on")))
-    fence_type: int = param("FENCE_TYPE", 3, "", 1, 3, "Bitmask: 1 maximum altitude, 2 circle about home "
-                            "(ArduCopter's 4, polygons, and 8, minimum altitude, are not built).", integer=True,
-                            values=((1, "altitude"), (2, "circle"), (3, "altitude and circle")))
+    fence_type: int = param("FENCE_TYPE", 7, "", 1, 7, "Bitmask: 1 maximum altitude, 2 circle about home, "
+                            "4 the inclusion / exclusion polygons and circles uploaded as the MAVLink fence "
+                            "(ArduCopter's 'Polygon'; 8, minimum altitude, is not built).", integer=True,
+                            values=((1, "altitude"), (2, "circle"), (3, "altitude and circle"), (4, "polygon"),
+                                    (5, "altitude and polygon"), (6, "circle and polygon"), (7, "all")))
     fence_radius: float = param("FENCE_RADIUS", 300, "m", 30, 10000, "Radius of the circular fence about home.")
     fence_alt_max: float = param("FENCE_ALT_MAX", 100, "m", 10, 1000, "Maximum altitude above home.")
     fence_margin: float = param("FENCE_MARGIN", 2, "m", 1, 10, "Distance inside the fence that counts as back "
                                 "inside after a breach, and inside which arming is allowed.")
     fence_action: int = param("FENCE_ACTION", 1, "", 0, 4, "Action at a breach.", integer=True,
                               values=((0, "report only"), (1, "RTL or LAND"), (2, "LAND"), (4, "BRAKE or LAND")))
+    fence_options: int = param("FENCE_OPTIONS", 0, "", 0, 2, "Bitmask, ArduCopter's bit 1: 2 the allowed area is "
+                               "the union of the inclusion polygons and circles (breached only outside all of "
+                               "them), else their intersection (outside any). Its bits 0 and 2 are not built.",
+                               integer=True, values=((0, "intersection of inclusion zones"),
+                                                     (2, "union of inclusion zones")))
 
 
 class FailsafeInputs(NamedTuple):
     """One update's view: time (µs), armed, flying, the last GCS heartbeat (µs, None: never), the battery
-    (V, mAh drawn; None: no monitor), the position relative to home (NED m; None: no home or position)."""
+    (V, mAh drawn; None: no monitor), the position relative to home (NED m; None: no home or position),
+    and how far outside the stored fence's zones the vehicle is (:class:`~fcu.fence.ZoneDistance`, m; None:
+    no zones, no origin or no position)."""
 
     now_us: int
     armed: bool
@@ -109,6 +131,7 @@ class FailsafeInputs(NamedTuple):
     voltage_v: float | None
     consumed_mah: float | None
     rel_home_ned_m: tuple[float, float, float] | None
+    fence_zone: ZoneDistance | None = None
 
 
 class Trigger(NamedTuple):
@@ -120,14 +143,34 @@ class Trigger(NamedTuple):
     text: str
 
 
-def fence_breach(p: FailsafeParams, rel: tuple[float, float, float], margin_m: float = 0.0) -> str | None:
-    """Which fence ``rel`` (NED m from home) is beyond, ``margin_m`` inside each limit, in words short enough for
-    a STATUSTEXT (50 characters with its prefix); None when inside."""
-    if p.fence_type & FENCE_ALT and -rel[2] > p.fence_alt_max - margin_m:
-        return f"altitude {-rel[2]:.1f} m > {p.fence_alt_max:g} m"
-    if p.fence_type & FENCE_CIRCLE and math.hypot(rel[0], rel[1]) > p.fence_radius - margin_m:
-        return f"{math.hypot(rel[0], rel[1]):.1f} m from home > {p.fence_radius:g} m"
+def fence_breach(p: FailsafeParams, rel: tuple[float, float, float] | None, margin_m: float = 0.0,
+                 zone: ZoneDistance | None = None) -> str | None:
+    """Which fence the vehicle is beyond, ``margin_m`` inside each limit, in words short enough for a
+    STATUSTEXT (50 characters with its prefix); None when inside. ``rel``: NED m from home (None: the
+    altitude and circle fences are not looked at); ``zone``: the stored zones' verdict (polygon fence)."""
+    if rel is not None:
+        if p.fence_type & FENCE_ALT and -rel[2] > p.fence_alt_max - margin_m:
+            return f"altitude {-rel[2]:.1f} m > {p.fence_alt_max:g} m"
+        if p.fence_type & FENCE_CIRCLE and math.hypot(rel[0], rel[1]) > p.fence_radius - margin_m:
+            return f"{math.hypot(rel[0], rel[1]):.1f} m from home > {p.fence_radius:g} m"
+    if zone is not None and p.fence_type & FENCE_POLYGON:
+        return zone.words(margin_m)
     return None
+
+
+def fence_outside(p: FailsafeParams, rel: tuple[float, float, float] | None,
+                  zone: ZoneDistance | None) -> dict[str, float]:
+    """How far outside each enabled fence the vehicle is, m (negative: inside by that much), by fence:
+    ``"alt"`` (above FENCE_ALT_MAX), ``"circle"`` (beyond FENCE_RADIUS from home), ``"polygon"`` (the zones)."""
+    out: dict[str, float] = {}
+    if rel is not None:
+        if p.fence_type & FENCE_ALT:
+            out["alt"] = -rel[2] - p.fence_alt_max
+        if p.fence_type & FENCE_CIRCLE:
+            out["circle"] = math.hypot(rel[0], rel[1]) - p.fence_radius
+    if zone is not None and p.fence_type & FENCE_POLYGON:
+        out["polygon"] = zone.outside_m
+    return out
 
 
 class FailsafeMonitor:
@@ -138,7 +181,7 @@ class FailsafeMonitor:
         self.gcs_lost = False
         self.batt_level = 0  # 0 fine, 1 low, 2 critical (acted on; never goes back down in flight)
         self.fence_breached = False
-        self._backup = (0.0, 0.0)  # circle distance and altitude (m) beyond which a breach acts again
+        self._backup: dict[str, float] = {}  # per fence (fence_outside's keys): m outside at which a breach acts again
         self._gave_up = False
         self._why = ""
         self._low_since: int | None = None
@@ -191,33 +234,40 @@ class FailsafeMonitor:
             act = _BATT_ACTIONS.get(p.batt_fs_crt_act if level == 2 else p.batt_fs_low_act, Action.NONE)
             out.append(Trigger(kind, act, f"Battery failsafe: {kind.split()[1]} ({self._why})"))
         # -- fence
-        if p.fence_enable and inp.rel_home_ned_m is not None and inp.flying:
-            rel = inp.rel_home_ned_m
-            dist, alt = math.hypot(rel[0], rel[1]), -rel[2]
-            outside = max(dist - p.fence_radius if p.fence_type & FENCE_CIRCLE else 0.0,
-                          alt - p.fence_alt_max if p.fence_type & FENCE_ALT else 0.0)
-            if not self.fence_breached:
-                why = fence_breach(p, rel)
-                if why is not None:
-                    self.fence_breached = True
-                    self._backup = (dist + FENCE_BACKUP_M, alt + FENCE_BACKUP_M)
-                    out.append(Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL),
-                                       f"Fence breach: {why}"))
-            elif fence_breach(p, rel, p.fence_margin) is None:
-                self.fence_breached = False
-                self._gave_up = False
-                out.append(Trigger("fence cleared", Action.NONE, "Fence breach cleared"))
-            elif outside > FENCE_GIVE_UP_M and not self._gave_up:
-                self._gave_up = True
-                out.append(Trigger("fence", Action.LAND, f"Fence: {outside:.0f} m outside, landing"))
-            elif not self._gave_up and ((p.fence_type & FENCE_CIRCLE and dist > self._backup[0])
-                                        or (p.fence_type & FENCE_ALT and alt > self._backup[1])):
-                # still going out (the pilot or a script took over after the first action): act again
-                self._backup = (max(dist, self._backup[0] - FENCE_BACKUP_M) + FENCE_BACKUP_M,
-                                max(alt, self._backup[1] - FENCE_BACKUP_M) + FENCE_BACKUP_M)
-                out.append(Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL),
-                                   f"Fence breach again: {outside:.0f} m outside"))
+        if p.fence_enable and inp.flying:
+            rel, zone = inp.rel_home_ned_m, inp.fence_zone
+            outs = fence_outside(p, rel, zone)
+            if outs:
+                out += self._fence_update(p, rel, zone, outs)
         return out
+
+    def _fence_update(self, p: FailsafeParams, rel: tuple[float, float, float] | None, zone: ZoneDistance | None,
+                      outs: dict[str, float]) -> list[Trigger]:
+        """The fence's part of :meth:`update`; ``outs``: :func:`fence_outside`, not empty."""
+        outside = max(0.0, *outs.values())
+        if not self.fence_breached:
+            why = fence_breach(p, rel, 0.0, zone)
+            if why is None:
+                return []
+            self.fence_breached = True
+            self._backup = {kind: d + FENCE_BACKUP_M for kind, d in outs.items()}
+            return [Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL), f"Fence breach: {why}")]
+        for kind, d in outs.items():  # a fence that appeared during the breach (uploaded, enabled) starts here
+            self._backup.setdefault(kind, d + FENCE_BACKUP_M)
+        if fence_breach(p, rel, p.fence_margin, zone) is None:
+            self.fence_breached = False
+            self._gave_up = False
+            return [Trigger("fence cleared", Action.NONE, "Fence breach cleared")]
+        if outside > FENCE_GIVE_UP_M and not self._gave_up:
+            self._gave_up = True
+            return [Trigger("fence", Action.LAND, f"Fence: {outside:.0f} m outside, landing")]
+        if not self._gave_up and any(d > self._backup[kind] for kind, d in outs.items()):
+            # still going out (the pilot or a script took over after the first action): act again
+            for kind, d in outs.items():
+                self._backup[kind] = max(d, self._backup[kind] - FENCE_BACKUP_M) + FENCE_BACKUP_M
+            return [Trigger("fence", _FENCE_ACTIONS.get(p.fence_action, Action.RTL),
+                            f"Fence breach again: {outside:.0f} m outside")]
+        return []
 
     def _battery_level(self, inp: FailsafeInputs) -> int:
         p = self.params

@@ -7,7 +7,8 @@ filled here by the services that own each protocol:
 - missions (:mod:`fcu.mavlink.mission_protocol`): upload, download, clear, set current;
 - commands, SET_MODE and GUIDED targets (:mod:`fcu.mavlink.commands`);
 - telemetry streams, REQUEST_DATA_STREAM, TIMESYNC (:mod:`fcu.mavlink.telemetry`);
-- RC input (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL) when the pilot modes are built.
+- RC input (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL) when the pilot modes are built;
+- MAVLink2 signing (:mod:`fcu.mavlink.signing`): SETUP_SIGNING, the stored key, the rejection counters.
 
 Three scheduler rows run it: ``gcs_receive`` first in the tick (every byte that arrived is
 parsed and handled, so a mission item is answered by the next request in the same tick),
@@ -27,6 +28,7 @@ from fcu.mavlink.commands import CommandHandler
 from fcu.mavlink.link import GcsLink
 from fcu.mavlink.mission_protocol import MissionProtocol
 from fcu.mavlink.param_protocol import ParamProtocol
+from fcu.mavlink.signing import SigningParams, SigningService
 from fcu.mavlink.telemetry import StreamScheduler, Timesync, send_statustext
 from fcu.mission import items as mi
 from fcu.mission.items import MissionItem
@@ -53,7 +55,7 @@ LANDED = {"ground": MAV.MAV_LANDED_STATE_ON_GROUND, "air": MAV.MAV_LANDED_STATE_
 class GcsServices:
     """Every MAVLink service of the vehicle."""
 
-    def __init__(self, vehicle: Copter, mav_params, stream_rates) -> None:
+    def __init__(self, vehicle: Copter, mav_params, stream_rates, sign_params: SigningParams | None = None) -> None:
         self.v = vehicle
         hal = vehicle.hal
         self.mav_params = mav_params
@@ -71,7 +73,11 @@ class GcsServices:
                                         self._set_current)
         self.commands = CommandHandler(vehicle, self.link, hal.now_us, text, self.streams)
         self.timesync = Timesync(hal.now_us)
-        for service in (self.params, self.streams, self.missions, self.commands, self.timesync):
+        # MAVLink2 signing: SETUP_SIGNING and the key store; the caller loads the stored key (Copter)
+        self.signing = SigningService(self.link, hal, hal.now_us, text, lambda: vehicle.armed,
+                                      sign_params if sign_params is not None else SigningParams(),
+                                      lambda: (hal.now_us() - vehicle.boot_us) // 1000)
+        for service in (self.params, self.streams, self.missions, self.commands, self.timesync, self.signing):
             service.register(self.link)
         if vehicle.rc_receiver is not None:
             vehicle.rc_receiver.register(self.link)
@@ -111,6 +117,7 @@ class GcsServices:
             self.missions.update()
         if self.commands.deferred:
             self.commands.update()
+        self.signing.update()
         runner = self.v.auto.runner
         reached = runner.take_reached()
         for seq in reached:
@@ -128,6 +135,8 @@ class GcsServices:
     def _on_heartbeat(self, ch, msg) -> None:
         # Only SYSID_MYGCS's heartbeat keeps the GCS failsafe away, as in ArduCopter: a second ground
         # station (or MAVSDK's 245, unless SYSID_MYGCS says so) does not hide the loss of the first.
+        # With signing on only a signed one gets here (the link keeps unsigned HEARTBEATs from every
+        # handler): anyone can forge an unsigned heartbeat, and it must not hide the loss of the GCS.
         if msg.get_srcSystem() == self.mav_params.sysid_mygcs:
             self.gcs_heartbeat_us = self.v.hal.now_us()
 

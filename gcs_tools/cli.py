@@ -41,6 +41,13 @@ acknowledgement, default 60 s):
     quadarm reach X Y Z [--psi DEG] [--elbow 1|-1]    the manipulator (arm frame, m); quadarm stow
     quadarm watch [--count N]            a status line at about 2 Hz
     quadarm fly FILE [--flight-time S]   upload, GUIDED, arm, take off, AUTO, follow to the end (900 s at most)
+    quadarm signing setup --key FILE     SETUP_SIGNING: the vehicle signs with FILE's key from now on (disarmed)
+    quadarm signing off                  SETUP_SIGNING with the all-zero key: signing off on the vehicle
+
+Each also takes ``--signing-key FILE``: sign every frame with that key and accept only frames
+signed with it (MAVLink2 signing, docs/mavlink.md#signing). A key file holds 32 raw bytes or a
+one-line passphrase, hashed with SHA-256 as MAVProxy's ``signing setup PASSPHRASE`` does; with
+signing on, ``signing setup`` and ``signing off`` need the current key as ``--signing-key``.
 
 Exit codes: 0 success; 1 the operation failed (refused, timed out, the flight failed its
 checks or did not finish); 2 bad usage or a bad input file. Every error says what to fix.
@@ -183,9 +190,27 @@ def _count(text: str) -> int:
 
 
 def _connect(args: argparse.Namespace):
+    from gcs_tools.signing import read_key_file
     from gcs_tools.vehicle import DEFAULT_TIMEOUT_S, Vehicle
 
-    return Vehicle.connect(args.connect, args.timeout if args.timeout is not None else DEFAULT_TIMEOUT_S)
+    key = read_key_file(args.signing_key) if args.signing_key is not None else None  # a bad file: exit 2
+    return Vehicle.connect(args.connect, args.timeout if args.timeout is not None else DEFAULT_TIMEOUT_S,
+                           signing_key=key)
+
+
+def _signing(args: argparse.Namespace) -> int:
+    """``signing setup --key FILE`` / ``signing off``: SETUP_SIGNING, then a HEARTBEAT that shows it took."""
+    from gcs_tools.signing import read_key_file
+
+    new = read_key_file(args.key) if args.action == "setup" else None  # a bad file: exit 2 before connecting
+    with _connect(args) as v:
+        reply = v.setup_signing(new)
+    if new is None:
+        print(f"signing off on {args.connect} ({reply})")
+    else:
+        print(f"signing on at {args.connect} with the key of {args.key} ({reply}); give --signing-key "
+              f"{args.key} to every quadarm command from now on")
+    return 0
 
 
 def _final_timeout(args: argparse.Namespace) -> float:
@@ -371,6 +396,9 @@ def _link_options() -> argparse.ArgumentParser:
     link.add_argument("--timeout", type=_arg_type(_positive), default=None, metavar="S",
                       help="how long to wait for the vehicle in each exchange (default 10 s; gripper, reach, stow: "
                            f"also for the final acknowledgement, default {DEFAULT_FINAL_TIMEOUT_S:g} s)")
+    link.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                      help="MAVLink2 signing: sign with this key and accept only frames signed with it (32 raw "
+                           "bytes, or a one-line passphrase hashed as MAVProxy's `signing setup` does)")
     return link
 
 
@@ -430,6 +458,16 @@ def _add_gcs_parsers(sub: Any) -> None:
     f.add_argument("--flight-time", type=_arg_type(_positive), default=DEFAULT_FLIGHT_TIME_S, metavar="S",
                    help=f"the longest the whole flight may take (default {DEFAULT_FLIGHT_TIME_S:g} s)")
     f.set_defaults(func=_fly)
+    sg = sub.add_parser("signing", help="MAVLink2 signing on the vehicle: set a key, or turn it off")
+    sgsub = sg.add_subparsers(dest="action", required=True)
+    su = sgsub.add_parser("setup", parents=[link], help="SETUP_SIGNING with the key of FILE (disarmed; with signing "
+                                                         "on already, sign the request with --signing-key OLD)")
+    su.add_argument("--key", type=Path, required=True, metavar="FILE",
+                    help="the new key: 32 raw bytes, or a one-line passphrase (MAVProxy's key derivation)")
+    sgsub.add_parser("off", parents=[link], help="SETUP_SIGNING with the all-zero key: signing off "
+                                                 "(give the current key as --signing-key)")
+    for q in sgsub.choices.values():
+        q.set_defaults(func=_signing)
 
 
 def _run_gcs(args: argparse.Namespace) -> int:

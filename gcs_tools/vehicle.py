@@ -30,7 +30,10 @@ What pymavlink lacks, written here by hand:
 - parameters: read by name, set with confirmation (the PARAM_VALUE echo; a refused set is
   told by the unchanged value and the vehicle's STATUSTEXT), the whole list with the gaps
   re-read by index;
-- GCS HEARTBEAT once a second while connected, as a ground station must send.
+- GCS HEARTBEAT once a second while connected, as a ground station must send;
+- MAVLink2 signing with a key file (:mod:`gcs_tools.signing`): every frame sent is signed,
+  unsigned or badly signed frames from the vehicle are dropped, and SETUP_SIGNING
+  (:meth:`Vehicle.setup_signing`) puts a key on the vehicle or takes it off.
 
 Time here is the wall clock (``time.monotonic``): a ground station waits in real time,
 whatever the vehicle's own clock does.
@@ -141,6 +144,10 @@ class UnknownParamError(VehicleError, LookupError):
 
 class LinkError(VehicleError, ConnectionError):
     """The endpoint cannot be opened (a bad address, a port in use, no such serial device)."""
+
+
+class SigningRefusedError(VehicleError, RuntimeError):
+    """The vehicle refused SETUP_SIGNING; the message is its STATUSTEXT (armed, the wrong link, …)."""
 
 
 class UnknownModeError(UsageError):
@@ -291,18 +298,22 @@ class Vehicle:
         self.listeners: list[Callable[[Message], None]] = []  # called with every message from the vehicle
         self.grip_pwm: tuple[int, int] = GRIP_DEFAULTS_PWM  # GRIP_GRAB, GRIP_RELEASE (for the gripper text)
         self._next_heartbeat_s = 0.0
+        self.signing_key: bytes | None = None  # the key this connection signs with (None: unsigned)
+        self.hint = ""  # said after every time-out: what is likely wrong (e.g. the vehicle signs, we do not)
         conn.target_system, conn.target_component = sysid, compid
         _raise_on_close(conn, endpoint)
 
     # -- connecting ------------------------------------------------------------------
     @classmethod
     def connect(cls, endpoint: str = DEFAULT_ENDPOINT, timeout_s: float = DEFAULT_TIMEOUT_S,
-                tlog: str | os.PathLike[str] | None = None) -> Vehicle:
+                tlog: str | os.PathLike[str] | None = None, signing_key: bytes | None = None) -> Vehicle:
         """Open ``endpoint`` (pymavlink syntax: ``tcp:HOST:PORT``, ``udpin:0.0.0.0:14550``, ``/dev/ttyACM0``, …)
         and wait for the vehicle's HEARTBEAT; raises :class:`NoHeartbeatError` after ``timeout_s``.
 
         ``tlog``: a file to which pymavlink writes every message received, as a telemetry log
         (8-byte big-endian µs timestamp before each frame; ``mavlogdump.py`` reads it).
+        ``signing_key``: 32 bytes (:func:`gcs_tools.signing.read_key_file`): sign every frame and accept
+        only frames signed with it (the vehicle's MAVLink2 signing must be on with the same key).
         """
         os.environ.setdefault("MAVLINK20", "1")  # speak MAVLink 2 from our first byte (pymavlink reads this)
         mavutil.set_dialect("ardupilotmega")
@@ -312,11 +323,21 @@ class Vehicle:
         try:
             if tlog is not None:
                 conn.setup_logfile(os.fspath(tlog), mode="wb")
-            hb = cls._first_heartbeat(conn, deadline)
+            if signing_key is not None:
+                from gcs_tools.signing import enable_signing
+
+                enable_signing(conn, signing_key)
+            hb = cls._first_heartbeat(conn, deadline, beat=signing_key is not None)
             if hb is None:
-                raise NoHeartbeatError(f"no HEARTBEAT from {endpoint} within {timeout_s:g} s: is `quadarm sitl` "
-                                       "running (or the vehicle powered and on this port)?")
+                raise NoHeartbeatError(cls._no_heartbeat_text(conn, endpoint, timeout_s, signing_key is not None))
             vehicle = cls(conn, endpoint, hb.get_srcSystem(), hb.get_srcComponent(), timeout_s)
+            vehicle.signing_key = signing_key
+            if signing_key is None:
+                from gcs_tools.signing import frame_is_signed
+
+                if frame_is_signed(hb):
+                    vehicle.hint = ("the vehicle signs its messages (MAVLink2 signing is on) and ignores unsigned "
+                                    "commands: give --signing-key FILE")
         except BaseException:
             if getattr(conn, "logfile", None) is not None:
                 conn.logfile.close()
@@ -344,15 +365,36 @@ class Vehicle:
                                 "e.g. tcp:127.0.0.1:5760 or udpin:0.0.0.0:14550)") from None
 
     @staticmethod
-    def _first_heartbeat(conn: Any, deadline: float) -> Message | None:
-        """The first HEARTBEAT of an autopilot (not another ground station), or None by ``deadline``."""
+    def _first_heartbeat(conn: Any, deadline: float, beat: bool = False) -> Message | None:
+        """The first HEARTBEAT of an autopilot (not another ground station), or None by ``deadline``.
+
+        ``beat``: send our HEARTBEAT at once and every second meanwhile. With signing, the vehicle's
+        timestamp may lag ours by more than the minute a new stream may be late (a vehicle restarted
+        from an old stored timestamp): our first good frame moves it forward, as MAVProxy's do."""
+        next_beat = time.monotonic()
         while True:
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = deadline - now
             if left <= 0:
                 return None
-            hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=left)
+            if beat and now >= next_beat:
+                conn.mav.heartbeat_send(MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE)
+                next_beat = now + HEARTBEAT_PERIOD_S
+            wait = min(left, HEARTBEAT_PERIOD_S) if beat else left
+            hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=wait)
             if hb is not None and hb.type != MAV.MAV_TYPE_GCS and hb.autopilot != MAV.MAV_AUTOPILOT_INVALID:
                 return hb
+
+    @staticmethod
+    def _no_heartbeat_text(conn: Any, endpoint: str, timeout_s: float, signing: bool) -> str:
+        s = conn.mav.signing
+        refused = (s.reject_count, s.badsig_count)
+        if signing and any(refused):
+            return (f"no HEARTBEAT from {endpoint} passed the signature check within {timeout_s:g} s "
+                    f"({refused[0]} frames unsigned, {refused[1]} signed with another key or replayed): is "
+                    "signing on on the vehicle with this key (`quadarm signing setup --key FILE`)?")
+        return (f"no HEARTBEAT from {endpoint} within {timeout_s:g} s: is `quadarm sitl` running (or the vehicle "
+                "powered and on this port)?")
 
     def close(self) -> None:
         """Close the connection and the tlog, if any (idempotent)."""
@@ -417,7 +459,11 @@ class Vehicle:
             msg = self.recv(left)
             if msg is not None and match(msg):
                 return msg
-        raise VehicleTimeoutError(f"no {what} from {self.endpoint} within {timeout:g} s")
+        raise VehicleTimeoutError(self._timeout_text(what, timeout))
+
+    def _timeout_text(self, what: str, timeout_s: float) -> str:
+        hint = f"; {self.hint}" if self.hint else ""
+        return f"no {what} from {self.endpoint} within {timeout_s:g} s{hint}"
 
     def exchange(self, send: Callable[[], None], match: Callable[[Message], bool], what: str,
                  timeout_s: float | None = None, retry_s: float = RETRY_S) -> Message:
@@ -431,7 +477,7 @@ class Vehicle:
         while True:
             now = time.monotonic()
             if now >= deadline:
-                raise VehicleTimeoutError(f"no {what} from {self.endpoint} within {timeout:g} s")
+                raise VehicleTimeoutError(self._timeout_text(what, timeout))
             if now >= next_send:
                 send()
                 next_send = now + retry_s
@@ -538,6 +584,54 @@ class Vehicle:
     def request_streams(self, rate_hz: int = STREAM_RATE_HZ) -> None:
         """REQUEST_DATA_STREAM of every group at ``rate_hz`` on this link (ArduCopter streams nothing unasked)."""
         self.conn.mav.request_data_stream_send(self.sysid, self.compid, MAV.MAV_DATA_STREAM_ALL, rate_hz, 1)
+
+    # -- signing -----------------------------------------------------------------------
+    def setup_signing(self, key: bytes | None, timeout_s: float | None = None) -> str:
+        """SETUP_SIGNING: put ``key`` (32 bytes) on the vehicle, or turn its signing off (None: the all-zero
+        key); then this connection signs with the new key (or no more) and waits for a HEARTBEAT that
+        shows the vehicle does too. Returns the vehicle's answer (its STATUSTEXT, sent with the settings
+        the request went with). Raises :class:`SigningRefusedError` with the vehicle's reason (armed, not
+        on SIGN_SETUP_CHAN's link) and :class:`VehicleTimeoutError`.
+
+        The initial timestamp is the wall clock (10 µs units since 2015), never below the one this
+        connection signs with already. The key goes only into this one message: it is not printed,
+        and the tlog holds only what the vehicle sent.
+        """
+        from gcs_tools.signing import (
+            KEY_BYTES,
+            disable_signing,
+            enable_signing,
+            frame_is_signed,
+            signing_timestamp_now,
+        )
+
+        new = bytes(KEY_BYTES) if key is None else bytes(key)
+        if len(new) != KEY_BYTES:
+            raise UsageError(f"a signing key is {KEY_BYTES} bytes")
+        stamp = 0 if key is None else max(signing_timestamp_now(), self.conn.mav.signing.timestamp)
+
+        def send() -> None:
+            self.conn.mav.setup_signing_send(self.sysid, self.compid, list(new), stamp)
+
+        def answer(m: Message) -> bool:
+            text = str(getattr(m, "text", ""))
+            return m.get_type() == "STATUSTEXT" and (text.startswith("Signing: setup refused")
+                                                     or text.startswith("Signing: on") or text == "Signing: off")
+
+        reply = str(self.exchange(send, answer, "STATUSTEXT answering SETUP_SIGNING", timeout_s).text)
+        if "refused" in reply:
+            raise SigningRefusedError(f"SETUP_SIGNING refused by {self.endpoint}: {reply}")
+        if key is None:
+            disable_signing(self.conn)
+        else:
+            enable_signing(self.conn, new)
+        self.signing_key = key
+        self.hint = ""
+        want = "a signed HEARTBEAT (the new key)" if key is not None else "an unsigned HEARTBEAT"
+        self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == self.compid
+                  and (m.get_signed() if key is not None else not frame_is_signed(m)),
+                  f"{want} after SETUP_SIGNING", timeout_s)
+        return reply
 
     # -- parameters --------------------------------------------------------------------
     @staticmethod

@@ -738,6 +738,8 @@ def run_sitl(opts: SitlOptions, out: TextIO | None = None, err: TextIO | None = 
               f"{st.tcp_accepted} TCP clients, {st.tcp_refused} refused)", file=out, flush=True)
         try:
             sim.fcu.params.save(sim.hal)
+            if sim.fcu.gcs.signing.on:
+                sim.fcu.gcs.signing.save()  # the signing timestamp too: no replay of the last seconds after a restart
         except OSError as e:
             print(f"quadarm sitl: could not save the parameters in {opts.storage}: {e}", file=err)
             return 1

@@ -11,6 +11,12 @@ it. Nothing here reads a clock or a socket; time comes from the HAL's injected c
 system or component are dropped before dispatch, as ArduPilot's routing does for a
 vehicle that routes nothing. A handler that raises is counted and reported, never
 propagated: a malformed packet must not stop the vehicle.
+
+MAVLink2 signing (:mod:`fcu.mavlink.signing`) lives in the codec: with a key set, a frame
+that fails the signature check, or an unsigned one not on the unsigned list, is refused by
+the parser and never dispatched (counted by signing, not as a bad frame). An unsigned frame
+of the unsigned list (HEARTBEAT, RADIO_STATUS, RADIO) marks its channel as heard from and
+reaches no handler but RADIO_STATUS's and RADIO's: nothing unsigned commands the vehicle.
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from fcu.mavlink.signing import INVALID_SIGNATURE, UNSIGNED_HANDLED, Signing, SigningCodec
 
 MAV = mavlink
 RX_CHUNK_BYTES = 4096  # bytes read per channel per service call (a 400 Hz loop: 1.6 MB/s per channel)
@@ -59,14 +67,18 @@ class Channel:
     def __init__(self, index: int, write: Callable[[int, bytes], None], sysid: int, compid: int) -> None:
         self.index = index
         self._sink = _Sink(write, index)
-        self.mav = mavlink.MAVLink(self._sink, srcSystem=sysid, srcComponent=compid)
+        self.mav = SigningCodec(self._sink, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True  # bad bytes become MAVLink_bad_data, not exceptions
+        self.signing: Signing | None = None  # set while signing is on (Signing.configure)
         self.stats = ChannelStats()
         self.last_heard_us: int | None = None  # last valid message from a ground station
         self.peer: tuple[int, int] | None = None  # (sysid, compid) of the last sender
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        """Encode and queue one message on this channel."""
+        """Encode and queue one message on this channel (signed while signing is on)."""
+        signing = self.signing
+        if signing is not None:
+            signing.stamp(self.mav.signing)
         self.mav.send(msg)
         self.stats.tx_msgs += 1
 
@@ -175,7 +187,8 @@ class GcsLink:
         """Route one parsed message; returns True if a handler took it."""
         mtype = msg.get_type()
         if mtype == "BAD_DATA" or mtype == "UNKNOWN":
-            ch.stats.rx_bad += 1
+            if ch.signing is None or getattr(msg, "reason", None) != INVALID_SIGNATURE:
+                ch.stats.rx_bad += 1  # a frame refused by signing is counted there
             return False
         ch.stats.rx_msgs += 1
         target = getattr(msg, "target_system", 0)
@@ -186,8 +199,14 @@ class GcsLink:
         if tcomp not in (0, self.compid) and mtype != "HEARTBEAT":
             ch.stats.not_for_us += 1
             return False
-        ch.last_heard_us = self._now_us()
-        ch.peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if ch.signing is not None and not msg.get_signed():
+            # on the unsigned list (the codec refused every other unsigned frame): liveness only
+            ch.last_heard_us = self._now_us()
+            if mtype not in UNSIGNED_HANDLED:
+                return False
+        else:
+            ch.last_heard_us = self._now_us()
+            ch.peer = (msg.get_srcSystem(), msg.get_srcComponent())
         try:
             for sniff in self.sniffers:
                 sniff(ch, msg)

@@ -21,11 +21,11 @@ repeated; with no progress for :data:`UPLOAD_GIVE_UP_US` the upload is given up
 (ACK OPERATION_CANCELLED, STATUSTEXT). A MISSION_ACK with an error from the uploading GCS
 cancels it.
 
-One upload at a time: the upload belongs to the (channel, sysid, compid) that sent its
-MISSION_COUNT. A new MISSION_COUNT from that GCS restarts the upload; a MISSION_COUNT or a
-MISSION_CLEAR_ALL from any other GCS is refused with MAV_MISSION_DENIED while it lasts (it
-lasts at most :data:`UPLOAD_GIVE_UP_US` after the owner falls silent), so that two ground
-stations cannot interleave their missions.
+One upload at a time per mission type: the upload belongs to the (channel, sysid, compid)
+that sent its MISSION_COUNT. A new MISSION_COUNT from that GCS restarts the upload; a
+MISSION_COUNT or a MISSION_CLEAR_ALL of that type (or of ALL) from any other GCS is refused
+with MAV_MISSION_DENIED while it lasts (it lasts at most :data:`UPLOAD_GIVE_UP_US` after the
+owner falls silent), so that two ground stations cannot interleave their missions.
 
 Download (vehicle → ground station) keeps no state: MISSION_REQUEST_LIST is answered with
 MISSION_COUNT, each MISSION_REQUEST_INT with MISSION_ITEM_INT and each MISSION_REQUEST with a
@@ -33,8 +33,17 @@ legacy MISSION_ITEM, so several ground stations can download at once; their fina
 MISSION_ACK needs no answer. Item 0 goes out as the vehicle's real home (``home_item()``),
 or the stored item 0 while there is none.
 
-Only mission type MISSION is stored. FENCE and RALLY downloads report 0 items; their uploads
-are refused with MAV_MISSION_UNSUPPORTED, except an empty one (already true: ACCEPTED).
+Mission types MISSION and, once a fence store is attached (:meth:`MissionProtocol.attach_fence`,
+as the vehicle does), FENCE are stored, each in its own store, with its own upload in progress
+(as ArduPilot's MissionItemProtocol has one per type: a fence upload neither disturbs nor waits
+for a mission upload), its own checks and its own capacity. A fence has no home item: its item 0
+is a fence item and goes out as stored; its items are checked by
+:func:`~fcu.mission.fence.check_fence_item` as they arrive and the whole fence by
+:func:`~fcu.mission.fence.check_fence` before it replaces the old one, all or nothing as a
+mission. A fence may be uploaded or cleared while armed, as ArduPilot allows: the failsafe flies
+the new one from its next update. RALLY (and FENCE without a store) downloads report 0 items;
+their uploads are refused with MAV_MISSION_UNSUPPORTED, except an empty one (already true:
+ACCEPTED). MISSION_CLEAR_ALL with MAV_MISSION_TYPE_ALL clears the mission and the fence.
 Every reply echoes the request's mission_type and is addressed to the requesting channel's
 peer. MISSION_WRITE_PARTIAL_LIST is refused with MAV_MISSION_UNSUPPORTED.
 
@@ -49,10 +58,11 @@ answered with the MAVLink result that fits, or ignored and counted, never raised
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from fcu.mavlink.link import MAV, Channel, GcsLink
+from fcu.mission.fence import check_fence, check_fence_item
 from fcu.mission.items import DEG_E7, FRAME_GLOBAL_TERRAIN_ALT, GLOBAL_FRAMES, MissionItem
 from fcu.mission.store import MissionStore
 from fcu.mission.validate import (
@@ -71,11 +81,11 @@ UPLOAD_GIVE_UP_US = 5_000_000  # no progress for this long: the upload is cancel
 UPLOAD_REACK_US = 5_000_000  # after an upload, the last item repeated (our ACK lost) is ACKed again for this long, µs
 STATUSTEXT_MAX_CHARS = 50  # STATUSTEXT's text field
 
-MISSION_TYPE_MISSION = MAV.MAV_MISSION_TYPE_MISSION  # 0, the only type stored
-MISSION_TYPE_FENCE = MAV.MAV_MISSION_TYPE_FENCE  # 1
+MISSION_TYPE_MISSION = MAV.MAV_MISSION_TYPE_MISSION  # 0, stored
+MISSION_TYPE_FENCE = MAV.MAV_MISSION_TYPE_FENCE  # 1, stored once a fence store is attached
 MISSION_TYPE_RALLY = MAV.MAV_MISSION_TYPE_RALLY  # 2
 MISSION_TYPE_ALL = MAV.MAV_MISSION_TYPE_ALL  # 255 (clear only)
-EMPTY_TYPES = frozenset({MISSION_TYPE_FENCE, MISSION_TYPE_RALLY})  # known, never stored: always 0 items
+KNOWN_TYPES = frozenset({MISSION_TYPE_MISSION, MISSION_TYPE_FENCE, MISSION_TYPE_RALLY})
 
 SEV_ERROR = MAV.MAV_SEVERITY_ERROR
 SEV_WARNING = MAV.MAV_SEVERITY_WARNING
@@ -125,8 +135,25 @@ _ITEM_INTS = ("seq", "frame", "command", "autocontinue")
 _ITEM_FLOATS = ("param1", "param2", "param3", "param4", "z")
 
 
-def item_from_message(msg: object) -> tuple[MissionItem | None, int, str]:
-    """A received MISSION_ITEM_INT or MISSION_ITEM as a checked item.
+@dataclass(frozen=True, slots=True)
+class ItemRules:
+    """How the items of one mission type are checked: each on arrival (``check_item``), all before they
+    are stored (``check_all``); which x / y mean something (``uses_x``, ``uses_y``); whether item 0 is
+    home (its x / y not looked at)."""
+
+    check_item: Callable[[MissionItem], tuple[int, str]]
+    check_all: Callable[[Sequence[MissionItem]], tuple[int, str, int]]
+    uses_x: Callable[[MissionItem], bool]
+    uses_y: Callable[[MissionItem], bool]
+    has_home: bool
+
+
+MISSION_RULES = ItemRules(check_item, check_mission, uses_x, uses_y, has_home=True)
+FENCE_RULES = ItemRules(check_fence_item, check_fence, lambda item: True, lambda item: True, has_home=False)
+
+
+def item_from_message(msg: object, rules: ItemRules = MISSION_RULES) -> tuple[MissionItem | None, int, str]:
+    """A received MISSION_ITEM_INT or MISSION_ITEM as an item checked by ``rules`` (the mission's by default).
 
     Returns (item, ACCEPTED, "") or (None, MAV_MISSION_RESULT, reason). Never raises.
     """
@@ -142,22 +169,22 @@ def item_from_message(msg: object) -> tuple[MissionItem | None, int, str]:
         if x is None or y is None:
             return None, MAV.MAV_MISSION_ERROR, "item x/y not integers"
         item = MissionItem(seq, frame, command, p1, p2, p3, p4, x, y, z, auto)
-        result, why = check_item(item)
+        result, why = rules.check_item(item)
         return (item if result == ACCEPTED else None), result, why
     xf, yf = _float_field(msg, "x"), _float_field(msg, "y")
     x = None if xf is None else legacy_to_int_xy(xf, frame)
     y = None if yf is None else legacy_to_int_xy(yf, frame)
     item = MissionItem(seq, frame, command, p1, p2, p3, p4, 0 if x is None else x, 0 if y is None else y, z, auto)
-    result, why = check_item(item)
+    result, why = rules.check_item(item)
     late = (ACCEPTED, INVALID_PARAM["x"], INVALID_PARAM["y"], INVALID_PARAM["z"])
     if result not in late:  # the command, frame or param1..4 is wrong: that comes first
         return None, result, why
-    if seq != 0:  # home's x / y are not looked at (the vehicle reports its own)
+    if seq != 0 or not rules.has_home:  # home's x / y are not looked at (the vehicle reports its own)
         place = _global(frame)
-        if x is None and uses_x(item):
+        if x is None and rules.uses_x(item):
             what = "latitude" if place else "param5/x"
             return None, INVALID_PARAM["x"], f"{what} {xf:g} has no int form" if xf is not None else "x not a number"
-        if y is None and uses_y(item):
+        if y is None and rules.uses_y(item):
             what = "longitude" if place else "param6/y"
             return None, INVALID_PARAM["y"], f"{what} {yf:g} has no int form" if yf is not None else "y not a number"
     return (item if result == ACCEPTED else None), result, why
@@ -174,6 +201,7 @@ class _Upload:
     last_request_us: int
     items: list[MissionItem] = field(default_factory=list)
     use_int: bool = True  # request with MISSION_REQUEST_INT (else the legacy MISSION_REQUEST)
+    mission_type: int = MISSION_TYPE_MISSION
 
     @property
     def expected(self) -> int:
@@ -203,6 +231,16 @@ class MissionProtocolStats:
     items_sent: int = 0  # download replies
 
 
+@dataclass(slots=True)
+class _Book:
+    """One stored mission type: its store, its rules, what to call when it changed, its name for messages."""
+
+    store: MissionStore
+    rules: ItemRules
+    on_changed: Callable[[], None]
+    name: str
+
+
 class MissionProtocol:
     """The mission protocol services of the vehicle (see the module docstring).
 
@@ -210,6 +248,7 @@ class MissionProtocol:
     queues a STATUSTEXT (MAV_SEVERITY). home_item(): the vehicle's home as item 0, or None
     when it has none. on_changed(): called after the stored mission changed (upload, clear).
     set_current(seq) -> bool: MISSION_SET_CURRENT, owned by the mission runner; False = refused.
+    The fence store comes in with :meth:`attach_fence`; until then FENCE has 0 items.
     """
 
     def __init__(self, store: MissionStore, now_us: Callable[[], int], statustext: Callable[[int, str], None],
@@ -221,14 +260,20 @@ class MissionProtocol:
         self._home_item = home_item
         self._on_changed = on_changed
         self._set_current = set_current
-        self._upload: _Upload | None = None
-        self._finished: _Finished | None = None
+        self._books: dict[int, _Book] = {MISSION_TYPE_MISSION: _Book(store, MISSION_RULES, on_changed, "Mission")}
+        self._uploads: dict[int, _Upload] = {}  # per mission type
+        self._finished: dict[int, _Finished] = {}  # per mission type
         self.stats = MissionProtocolStats()
+
+    def attach_fence(self, store: MissionStore, on_changed: Callable[[], None] = lambda: None) -> None:
+        """Store MAV_MISSION_TYPE_FENCE in ``store`` (:func:`fcu.mission.fence.fence_store`), checked by the
+        fence's rules; ``on_changed()`` is called after it changed (upload, clear)."""
+        self._books[MISSION_TYPE_FENCE] = _Book(store, FENCE_RULES, on_changed, "Fence")
 
     @property
     def uploading(self) -> bool:
-        """An upload is in progress."""
-        return self._upload is not None
+        """An upload (of any mission type) is in progress."""
+        return bool(self._uploads)
 
     def register(self, link: GcsLink) -> None:
         """Install the protocol's handlers in ``link``'s table."""
@@ -246,18 +291,19 @@ class MissionProtocol:
             link.register(mtype, handler)
 
     def update(self) -> None:
-        """Time-outs of an upload in progress; call every main-loop tick."""
-        up = self._upload
-        if up is None:
-            return
+        """Time-outs of the uploads in progress; call every main-loop tick."""
+        for mtype, up in list(self._uploads.items()):
+            self._update_upload(mtype, up)
+
+    def _update_upload(self, mtype: int, up: _Upload) -> None:
         now = self._now_us()
         if now < up.last_request_us or now < up.last_progress_us:  # the clock went back: restart the timers
             up.last_request_us = up.last_progress_us = now
         if now - up.last_progress_us >= UPLOAD_GIVE_UP_US:
-            self._upload = None
+            del self._uploads[mtype]
             self.stats.uploads_timed_out += 1
-            self._ack(up.channel, up.peer, MAV.MAV_MISSION_OPERATION_CANCELLED, MISSION_TYPE_MISSION)
-            self._say(SEV_WARNING, f"Mission upload timed out at item {up.expected}")
+            self._ack(up.channel, up.peer, MAV.MAV_MISSION_OPERATION_CANCELLED, mtype)
+            self._say(SEV_WARNING, f"{self._books[mtype].name} upload timed out at item {up.expected}")
         elif now - up.last_request_us >= UPLOAD_RETRY_US:
             self.stats.rerequests += 1
             self._request(up)
@@ -278,11 +324,10 @@ class MissionProtocol:
     def _request(self, up: _Upload) -> None:
         mav = up.channel.mav
         encode = mav.mission_request_int_encode if up.use_int else mav.mission_request_encode
-        up.channel.send(encode(up.peer[0], up.peer[1], up.expected, MISSION_TYPE_MISSION))
+        up.channel.send(encode(up.peer[0], up.peer[1], up.expected, up.mission_type))
         up.last_request_us = self._now_us()
 
-    def _owns_upload(self, ch: Channel) -> bool:
-        up = self._upload
+    def _owns(self, up: _Upload | None, ch: Channel) -> bool:
         return up is not None and up.channel is ch and up.peer == self._peer(ch)
 
     def _mission_type(self, ch: Channel, msg: object) -> int | None:
@@ -293,6 +338,10 @@ class MissionProtocol:
             return None
         return mtype
 
+    def _empty_type(self, mtype: int) -> bool:
+        """A known mission type that this vehicle does not store: it always has 0 items."""
+        return mtype in KNOWN_TYPES and mtype not in self._books
+
     # -- upload --------------------------------------------------------------------------
 
     def _on_count(self, ch: Channel, msg: object) -> None:
@@ -301,50 +350,52 @@ class MissionProtocol:
         if mtype is None:
             return
         count = _int_field(msg, "count")
-        if mtype != MISSION_TYPE_MISSION:
-            if mtype in EMPTY_TYPES and count == 0:
+        book = self._books.get(mtype)
+        if book is None:
+            if self._empty_type(mtype) and count == 0:
                 self._ack(ch, peer, ACCEPTED, mtype)  # nothing stored, nothing to clear
                 return
             self._ack(ch, peer, MAV.MAV_MISSION_UNSUPPORTED, mtype)
             self._say(SEV_WARNING, f"{_TYPE_NAMES.get(mtype, f'Mission type {mtype}')} upload unsupported")
             return
-        if self._upload is not None and not self._owns_upload(ch):
+        up = self._uploads.get(mtype)
+        if up is not None and not self._owns(up, ch):
             self.stats.uploads_refused += 1
             self._ack(ch, peer, MAV.MAV_MISSION_DENIED, mtype)
-            self._say(SEV_WARNING, "Mission upload denied: another GCS uploading")
+            self._say(SEV_WARNING, f"{book.name} upload denied: another GCS uploading")
             return
-        if self._upload is not None:  # the same GCS starts again
+        if up is not None:  # the same GCS starts again
             self.stats.uploads_cancelled += 1
-            self._upload = None
+            del self._uploads[mtype]
         if count is None or count < 0:
             self.stats.uploads_refused += 1
             self._ack(ch, peer, MAV.MAV_MISSION_INVALID, mtype)
             return
-        if count > self._store.capacity:
+        if count > book.store.capacity:
             self.stats.uploads_refused += 1
             self._ack(ch, peer, MAV.MAV_MISSION_NO_SPACE, mtype)
-            self._say(SEV_WARNING, f"Mission of {count} items > capacity {self._store.capacity}")
+            self._say(SEV_WARNING, f"{book.name} of {count} items > capacity {book.store.capacity}")
             return
         if count == 0:
-            self._clear(ch, peer, mtype)
+            self._clear(ch, peer, mtype, (mtype,))
             return
         now = self._now_us()
-        self._finished = None
-        self._upload = _Upload(ch, peer, count, last_progress_us=now, last_request_us=now)
-        self._request(self._upload)
+        self._finished.pop(mtype, None)
+        up = self._uploads[mtype] = _Upload(ch, peer, count, last_progress_us=now, last_request_us=now,
+                                            mission_type=mtype)
+        self._request(up)
 
     def _on_item(self, ch: Channel, msg: object) -> None:
-        up = self._upload
         seq = _int_field(msg, "seq")
-        if up is None or not self._owns_upload(ch):
+        mtype = _int_field(msg, "mission_type", MISSION_TYPE_MISSION)
+        up = self._uploads.get(mtype) if mtype is not None else None
+        if up is None or not self._owns(up, ch):
+            # Outside an upload of its type, from another GCS, or of another type than the upload's.
             self.stats.items_ignored += 1
-            done = self._finished
+            done = self._finished.get(mtype) if mtype is not None else None
             if (up is None and done is not None and done.channel is ch and done.peer == self._peer(ch)
                     and seq == done.count - 1 and self._now_us() - done.at_us <= UPLOAD_REACK_US):
-                self._ack(ch, done.peer, ACCEPTED, MISSION_TYPE_MISSION)
-            return
-        if _int_field(msg, "mission_type", MISSION_TYPE_MISSION) != MISSION_TYPE_MISSION:
-            self.stats.items_ignored += 1  # an item of another upload than this one
+                self._ack(ch, done.peer, ACCEPTED, mtype)
             return
         up.use_int = getattr(msg, "get_type", lambda: "")() != "MISSION_ITEM"
         if seq != up.expected:
@@ -354,11 +405,12 @@ class MissionProtocol:
             self.stats.rerequests += 1
             self._request(up)
             return
-        item, result, why = item_from_message(msg)
+        book = self._books[mtype]
+        item, result, why = item_from_message(msg, book.rules)
         if item is None:
-            self._upload = None
+            del self._uploads[mtype]
             self.stats.uploads_refused += 1
-            self._ack(ch, up.peer, result, MISSION_TYPE_MISSION)
+            self._ack(ch, up.peer, result, mtype)
             self._say(SEV_WARNING, f"Item {up.expected}: {why}")
             return
         up.items.append(item)
@@ -369,33 +421,36 @@ class MissionProtocol:
             self._complete(up)
 
     def _complete(self, up: _Upload) -> None:
-        self._upload = None
-        result, why, seq = check_mission(up.items)
+        mtype = up.mission_type
+        book = self._books[mtype]
+        del self._uploads[mtype]
+        result, why, seq = book.rules.check_all(up.items)
         if result != ACCEPTED:
             self.stats.uploads_refused += 1
-            self._ack(up.channel, up.peer, result, MISSION_TYPE_MISSION)
+            self._ack(up.channel, up.peer, result, mtype)
             self._say(SEV_WARNING, f"Item {seq}: {why}")
             return
         try:
-            self._store.replace(up.items)
+            book.store.replace(up.items)
         except (OSError, ValueError) as err:  # storage failed: the old mission is still in place
             self.stats.uploads_refused += 1
-            self._ack(up.channel, up.peer, MAV.MAV_MISSION_ERROR, MISSION_TYPE_MISSION)
-            self._say(SEV_ERROR, f"Mission save failed: {type(err).__name__}")
+            self._ack(up.channel, up.peer, MAV.MAV_MISSION_ERROR, mtype)
+            self._say(SEV_ERROR, f"{book.name} save failed: {type(err).__name__}")
             return
         self.stats.uploads_accepted += 1
-        self._finished = _Finished(up.channel, up.peer, up.count, self._now_us())
-        self._ack(up.channel, up.peer, ACCEPTED, MISSION_TYPE_MISSION)
-        self._on_changed()
+        self._finished[mtype] = _Finished(up.channel, up.peer, up.count, self._now_us())
+        self._ack(up.channel, up.peer, ACCEPTED, mtype)
+        book.on_changed()
 
     def _on_ack(self, ch: Channel, msg: object) -> None:
         # The end of a download needs nothing; an error from the uploading GCS ends its upload.
         result = _int_field(msg, "type")
         mtype = _int_field(msg, "mission_type", MISSION_TYPE_MISSION)
-        if self._owns_upload(ch) and mtype == MISSION_TYPE_MISSION and result != ACCEPTED:
-            self._upload = None
+        up = self._uploads.get(mtype) if mtype is not None else None
+        if self._owns(up, ch) and result != ACCEPTED:
+            del self._uploads[mtype]
             self.stats.uploads_cancelled += 1
-            self._say(SEV_INFO, "Mission upload cancelled by GCS")
+            self._say(SEV_INFO, f"{self._books[mtype].name} upload cancelled by GCS")
 
     def _on_write_partial(self, ch: Channel, msg: object) -> None:
         mtype = self._mission_type(ch, msg)
@@ -411,31 +466,38 @@ class MissionProtocol:
         mtype = self._mission_type(ch, msg)
         if mtype is None:
             return
-        if mtype in EMPTY_TYPES:
+        if self._empty_type(mtype):
             self._ack(ch, peer, ACCEPTED, mtype)
             return
-        if mtype not in (MISSION_TYPE_MISSION, MISSION_TYPE_ALL):
+        if mtype not in self._books and mtype != MISSION_TYPE_ALL:
             self._ack(ch, peer, MAV.MAV_MISSION_UNSUPPORTED, mtype)
             return
-        if self._upload is not None and not self._owns_upload(ch):
-            self._ack(ch, peer, MAV.MAV_MISSION_DENIED, mtype)
-            self._say(SEV_WARNING, "Mission clear denied: another GCS uploading")
-            return
-        if self._upload is not None:
-            self.stats.uploads_cancelled += 1
-            self._upload = None
-        self._clear(ch, peer, mtype)
+        types = tuple(self._books) if mtype == MISSION_TYPE_ALL else (mtype,)
+        for t in types:
+            up = self._uploads.get(t)
+            if up is not None and not self._owns(up, ch):
+                self._ack(ch, peer, MAV.MAV_MISSION_DENIED, mtype)
+                self._say(SEV_WARNING, f"{self._books[t].name} clear denied: another GCS uploading")
+                return
+        for t in types:
+            if self._uploads.pop(t, None) is not None:
+                self.stats.uploads_cancelled += 1
+        self._clear(ch, peer, mtype, types)
 
-    def _clear(self, ch: Channel, peer: tuple[int, int], mtype: int) -> None:
-        try:
-            self._store.clear()
-        except OSError as err:
-            self._ack(ch, peer, MAV.MAV_MISSION_ERROR, mtype)
-            self._say(SEV_ERROR, f"Mission clear failed: {type(err).__name__}")
-            return
-        self._finished = None
+    def _clear(self, ch: Channel, peer: tuple[int, int], mtype: int, types: tuple[int, ...]) -> None:
+        """Clear the stores of ``types`` (in order) and ACK with ``mtype``; a failed write ends it there."""
+        for t in types:
+            book = self._books[t]
+            try:
+                book.store.clear()
+            except OSError as err:
+                self._ack(ch, peer, MAV.MAV_MISSION_ERROR, mtype)
+                self._say(SEV_ERROR, f"{book.name} clear failed: {type(err).__name__}")
+                return
+            self._finished.pop(t, None)
         self._ack(ch, peer, ACCEPTED, mtype)
-        self._on_changed()
+        for t in types:
+            self._books[t].on_changed()
 
     def _on_set_current(self, ch: Channel, msg: object) -> None:
         seq = _int_field(msg, "seq")
@@ -449,9 +511,10 @@ class MissionProtocol:
         mtype = self._mission_type(ch, msg)
         if mtype is None:
             return
-        if mtype == MISSION_TYPE_MISSION:
-            count = self._store.count
-        elif mtype in EMPTY_TYPES:
+        book = self._books.get(mtype)
+        if book is not None:
+            count = book.store.count
+        elif self._empty_type(mtype):
             count = 0
         else:
             self._ack(ch, peer, MAV.MAV_MISSION_UNSUPPORTED, mtype)
@@ -463,16 +526,17 @@ class MissionProtocol:
         mtype = self._mission_type(ch, msg)
         if mtype is None:
             return
-        if mtype not in EMPTY_TYPES and mtype != MISSION_TYPE_MISSION:
+        book = self._books.get(mtype)
+        if book is None and not self._empty_type(mtype):
             self._ack(ch, peer, MAV.MAV_MISSION_UNSUPPORTED, mtype)
             return
         seq = _int_field(msg, "seq")
-        items = self._store.items if mtype == MISSION_TYPE_MISSION else ()
+        items = book.store.items if book is not None else ()
         if seq is None or not 0 <= seq < len(items):
             self._ack(ch, peer, MAV.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
         item = items[seq]
-        if seq == 0:
+        if seq == 0 and book is not None and book.rules.has_home:
             home = self._home_item()
             if home is not None:
                 item = home.with_seq(0)

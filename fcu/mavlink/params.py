@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from fcu.mavlink.signing import SigningParams
 from fcu.params import param
 
 STREAM_RATE_LINKS = 4  # links with an SRn_* group (the SITL HAL has four; a board may have fewer)
@@ -78,11 +79,13 @@ STREAM_RATE_GROUPS: tuple[type, ...] = tuple(_stream_rate_group(n) for n in rang
 def mavlink_param_groups(n_links: int) -> list[tuple[str, object]]:
     """(title, group instance) pairs for :meth:`fcu.params.ParamRegistry.add_group`.
 
-    The first is :class:`MavlinkParams`, then one stream-rate group per link up to
-    ``min(n_links, STREAM_RATE_LINKS)``; pass the stream-rate instances (in link order)
-    to :class:`fcu.mavlink.telemetry.StreamScheduler` and :class:`fcu.mavlink.param_protocol.ParamProtocol`.
+    The first is :class:`MavlinkParams`, the second :class:`~fcu.mavlink.signing.SigningParams`, then
+    one stream-rate group per link up to ``min(n_links, STREAM_RATE_LINKS)``; pass the stream-rate
+    instances (in link order) to :class:`fcu.mavlink.telemetry.StreamScheduler` and
+    :class:`fcu.mavlink.param_protocol.ParamProtocol`.
     """
-    groups: list[tuple[str, object]] = [("MAVLink system (SYSID)", MavlinkParams())]
+    groups: list[tuple[str, object]] = [("MAVLink system (SYSID)", MavlinkParams()),
+                                        ("MAVLink2 signing (SIGN)", SigningParams())]
     for n in range(max(0, min(n_links, STREAM_RATE_LINKS))):
         groups.append((f"Telemetry link {n} stream rates (SR{n})", STREAM_RATE_GROUPS[n]()))
     return groups

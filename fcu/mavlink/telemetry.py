@@ -53,7 +53,8 @@ MODE_AUTO = 3  # ArduCopter AUTO: the mode that runs the mission (MISSION_CURREN
 # AUTOPILOT_VERSION.capabilities. ArduCopter sets MISSION_FLOAT, MISSION_INT, COMMAND_INT,
 # SET_POSITION_TARGET_LOCAL_NED / GLOBAL_INT, FLIGHT_TERMINATION, SET_ATTITUDE_TARGET, and
 # from GCS_Common PARAM_FLOAT, COMPASS_CALIBRATION, MAVLINK2, and FENCE / RALLY / FTP when
-# built with them. Here only what this vehicle does: no fence, rally, FTP, compass
+# built with them. Here only what this vehicle does: the fence (MISSION_FENCE: the mission
+# protocol's FENCE type, which QGroundControl looks for), no rally, FTP, compass
 # calibration, attitude targets or termination; MISSION_ITEM (float) is served. PARAM_FLOAT is
 # ArduPilot's (deprecated) bit for its C-cast parameter encoding; PARAM_ENCODE_C_CAST is
 # the bit that now says so (common.xml). MAVSDK picks the encoding from HEARTBEAT.autopilot
@@ -67,6 +68,7 @@ CAPABILITIES = (
     | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
     | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
 )
 # The ArduCopter release whose MAVLink behaviour this vehicle follows, reported as
 # AUTOPILOT_VERSION.flight_sw_version (major, minor, patch, FIRMWARE_VERSION_TYPE).

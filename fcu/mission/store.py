@@ -4,6 +4,8 @@ The mission is replaced whole or not at all (:meth:`MissionStore.replace`): the 
 built and written (the HAL's ``storage_write`` is atomic) before the items in memory change,
 so a failed write leaves both the old file and the old mission. :attr:`MissionStore.version`
 counts changes, so that the mission runner notices a new mission without comparing items.
+The stored fence (MAVLink mission type FENCE) is a store of the same kind under another name,
+with the fence's checks (:func:`fcu.mission.fence.fence_store`).
 
 Blob format (little-endian), version :data:`FORMAT_VERSION`::
 
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from fcu.mission.items import MissionItem
@@ -34,6 +36,9 @@ _HEADER = struct.Struct("<4sHHI")
 _RECORD = struct.Struct("<HBHB4dii d")
 HEADER_BYTES = _HEADER.size  # 12
 RECORD_BYTES = _RECORD.size  # 54
+
+ListCheck = Callable[[Sequence[MissionItem]], tuple[int, str, int]]
+"""A whole-list check: items → (MAV_MISSION_RESULT, reason, offending seq), as :func:`check_mission`."""
 
 
 class Storage(Protocol):
@@ -56,8 +61,10 @@ def encode_mission(items: Sequence[MissionItem]) -> bytes:
     return _HEADER.pack(MAGIC, FORMAT_VERSION, len(items), zlib.crc32(records)) + records
 
 
-def decode_mission(blob: bytes, capacity: int = MISSION_CAPACITY) -> tuple[tuple[MissionItem, ...], str | None]:
-    """Items of a blob and None, or () and the reason the blob is refused. Never raises."""
+def decode_mission(blob: bytes, capacity: int = MISSION_CAPACITY,
+                   check: ListCheck = check_mission) -> tuple[tuple[MissionItem, ...], str | None]:
+    """Items of a blob and None, or () and the reason the blob is refused (``check`` refuses the
+    items as an upload would: the mission's rules, or the fence's). Never raises."""
     if len(blob) < HEADER_BYTES:
         return (), f"mission blob truncated ({len(blob)} bytes)"
     magic, version, count, crc = _HEADER.unpack_from(blob)
@@ -77,7 +84,7 @@ def decode_mission(blob: bytes, capacity: int = MISSION_CAPACITY) -> tuple[tuple
     for seq, frame, command, auto, p1, p2, p3, p4, x, y, z in _RECORD.iter_unpack(records):
         items.append(MissionItem(seq, frame, command, p1, p2, p3, p4, x, y, z, auto))
     # A mission that this firmware would refuse on upload is not flown either (rules may have tightened).
-    result, why, seq = check_mission(items)
+    result, why, seq = check(items)
     if result != ACCEPTED:
         return (), f"stored item {seq}: {why}"
     return tuple(items), None
@@ -86,16 +93,19 @@ def decode_mission(blob: bytes, capacity: int = MISSION_CAPACITY) -> tuple[tuple
 class MissionStore:
     """Home and mission items, replaced whole and persisted under ``name`` in ``storage``.
 
-    capacity: most items the store holds, home included. The store starts empty; call
-    :meth:`load` at boot.
+    capacity: most items the store holds, home included. check: the rules a stored blob must pass
+    at :meth:`load` (the mission's by default; the fence store passes the fence's,
+    :func:`fcu.mission.fence.check_fence`). The store starts empty; call :meth:`load` at boot.
     """
 
-    def __init__(self, storage: Storage, name: str = STORAGE_NAME, capacity: int = MISSION_CAPACITY) -> None:
+    def __init__(self, storage: Storage, name: str = STORAGE_NAME, capacity: int = MISSION_CAPACITY,
+                 check: ListCheck = check_mission) -> None:
         if not 1 <= capacity <= 65_535:  # MISSION_COUNT's count is a u16
             raise ValueError(f"capacity {capacity} not 1..65535")
         self._storage = storage
         self.name = name
         self.capacity = capacity
+        self.check = check
         self._items: tuple[MissionItem, ...] = ()
         self.version = 0  # bumped on every change of the items (replace, clear, load)
 
@@ -140,7 +150,7 @@ class MissionStore:
             items: tuple[MissionItem, ...] = ()
             reason = None
         else:
-            items, reason = decode_mission(bytes(blob), self.capacity)
+            items, reason = decode_mission(bytes(blob), self.capacity, self.check)
         self._items = items
         self.version += 1
         return reason

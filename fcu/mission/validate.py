@@ -301,13 +301,9 @@ def _text(value: object) -> str:
     return str(value)[:12] if isinstance(value, int | float) else type(value).__name__
 
 
-def check_item(item: MissionItem) -> tuple[int, str]:
-    """Check one item; returns (``MAV_MISSION_RESULT``, reason; "" when accepted).
-
-    Item 0 (home) is checked only for its frame and field types: the vehicle replaces it by
-    its real home. The reason is at most :data:`REASON_MAX_CHARS` characters.
-    """
-    # Fields must fit MISSION_ITEM_INT (and the store's record) whatever built the item.
+def check_fields(item: MissionItem) -> tuple[int, str]:
+    """The field types of any stored item (mission or fence): each field fits MISSION_ITEM_INT and the
+    store's record, whatever built the item. Returns (``MAV_MISSION_RESULT``, reason)."""
     if not _int_in(item.command, 0, 65_535):
         return UNSUPPORTED, f"command {_text(item.command)} unsupported"
     if not _int_in(item.frame, 0, 255):
@@ -321,6 +317,18 @@ def check_item(item: MissionItem) -> tuple[int, str]:
     for field in ("param1", "param2", "param3", "param4", "z"):
         if _number(getattr(item, field)) is None:
             return INVALID_PARAM[field], f"{field} not a number"
+    return ACCEPTED, ""
+
+
+def check_item(item: MissionItem) -> tuple[int, str]:
+    """Check one item; returns (``MAV_MISSION_RESULT``, reason; "" when accepted).
+
+    Item 0 (home) is checked only for its frame and field types: the vehicle replaces it by
+    its real home. The reason is at most :data:`REASON_MAX_CHARS` characters.
+    """
+    result = check_fields(item)
+    if result[0] != ACCEPTED:
+        return result
     if item.seq == 0:
         # ArduPilot ignores home's command on upload; any number is fine, but the frame must make sense.
         return _check_frame(item)

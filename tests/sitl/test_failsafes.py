@@ -144,3 +144,93 @@ def test_a_failsafe_interrupts_a_landing_unless_fs_options_says_continue(options
             assert any("continuing the landing" in t for _, t in c.statustext)
     finally:
         sim.close()
+
+
+# ---------------------------------------------------------------------- the polygon fence (FENCE_TYPE 4)
+FENCE = MAV.MAV_MISSION_TYPE_FENCE
+
+
+def _fence_items(gcs: Gcs, corners_ne: list[tuple[float, float]]) -> list[tuple]:
+    """An inclusion polygon through local points (m about the EKF origin), as MISSION_ITEM_INT fields
+    (seq, frame, command, param1..4, x, y, z) in QGroundControl's frame for fence items (GLOBAL)."""
+    n = len(corners_ne)
+    return [(k, MAV.MAV_FRAME_GLOBAL, MAV.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, float(n), 0.0, 0.0, 0.0,
+             *geo_of(gcs, *p), 0.0) for k, p in enumerate(corners_ne)]
+
+
+def _square(n0: float, e0: float, half_m: float) -> list[tuple[float, float]]:
+    return [(n0 - half_m, e0 - half_m), (n0 - half_m, e0 + half_m), (n0 + half_m, e0 + half_m),
+            (n0 + half_m, e0 - half_m)]
+
+
+def _fence_upload(gcs: Gcs, items: list[tuple]) -> int:
+    """pymavlink's mission protocol with mission_type FENCE: MISSION_COUNT, the items asked for; the ACK's result."""
+    gcs.mav.mission_count_send(1, 1, len(items), FENCE)
+    seen = [len(gcs.msgs)]
+    ack: list[int] = []
+
+    def cond() -> bool:
+        new = gcs.msgs[seen[0]:]
+        seen[0] = len(gcs.msgs)
+        for _, m in new:
+            if m.get_type() == "MISSION_REQUEST_INT" and m.mission_type == FENCE:
+                gcs.mav.mission_item_int_send(1, 1, *items[m.seq][:3], 0, 1, *items[m.seq][3:], FENCE)
+            elif m.get_type() == "MISSION_ACK" and m.mission_type == FENCE:
+                ack.append(m.type)
+                return True
+        return False
+
+    gcs.run_until(cond, 5.0, "the fence upload's MISSION_ACK")
+    return ack[0]
+
+
+def _fence_download(gcs: Gcs) -> list[tuple]:
+    """MISSION_REQUEST_LIST and MISSION_REQUEST_INT with mission_type FENCE; the items' fields."""
+    gcs.mav.mission_request_list_send(1, 1, FENCE)
+    count = gcs.wait("MISSION_COUNT", lambda m: m.mission_type == FENCE, 2.0).count
+    out = []
+    for seq in range(count):
+        gcs.mav.mission_request_int_send(1, 1, seq, FENCE)
+        m = gcs.wait("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s and m.mission_type == FENCE, 2.0)
+        out.append((m.seq, m.frame, m.command, m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z))
+    gcs.mav.mission_ack_send(1, 1, MAV.MAV_MISSION_ACCEPTED, FENCE)
+    return out
+
+
+def test_polygon_fence_over_mavlink_refuses_arming_outside_and_a_breach_returns(tmp_path):
+    with vehicle(tmp_path) as gcs:
+        gcs.wait_prearm_ok()
+        gcs.set_param("FENCE_ENABLE", 1)
+        gcs.set_param("FENCE_TYPE", 4)  # the polygons only
+        p0 = gcs.last("LOCAL_POSITION_NED")
+        # A fence the vehicle is outside of: arming is refused, with the reason.
+        away = _fence_items(gcs, _square(p0.x + 120.0, p0.y, 20.0))
+        assert _fence_upload(gcs, away) == MAV.MAV_MISSION_ACCEPTED
+        assert _fence_download(gcs) == away
+        assert gcs.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == MAV.MAV_RESULT_FAILED
+        gcs.run_for(0.3)
+        assert any(t.startswith("PreArm: fence: polygon 1: ") and "m outside" in t for t in gcs.texts())
+        # A self-intersecting polygon is refused and the stored fence stays as it was.
+        bowtie = _fence_items(gcs, [(p0.x, p0.y), (p0.x, p0.y + 30), (p0.x + 30, p0.y), (p0.x + 30, p0.y + 30)])
+        assert _fence_upload(gcs, bowtie) == MAV.MAV_MISSION_INVALID
+        assert _fence_download(gcs) == away
+        # A large fence about the vehicle: it arms and takes off; in the air a small one replaces it
+        # (ArduPilot takes fence uploads while armed).
+        assert _fence_upload(gcs, _fence_items(gcs, _square(p0.x, p0.y, 100.0))) == MAV.MAV_MISSION_ACCEPTED
+        guided_hover(gcs, 5.0)
+        box = _fence_items(gcs, _square(p0.x, p0.y, 15.0))
+        assert _fence_upload(gcs, box) == MAV.MAV_MISSION_ACCEPTED
+        assert _fence_download(gcs) == box
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, MAV.MAV_FRAME_LOCAL_NED, 0xDF8, p0.x + 40.0, p0.y, -5.0,
+                                                   0, 0, 0, 0, 0, 0, 0, 0)
+        gcs.wait("HEARTBEAT", lambda m: m.custom_mode == RTL, 20.0, "RTL (FENCE_ACTION 1) at the polygon's edge")
+        assert any(t.startswith("Fence breach: polygon 1: ") for t in gcs.texts()), gcs.texts()
+        assert gcs.last("LOCAL_POSITION_NED").x - p0.x < 15.0 + 5.0  # caught near the edge
+        gcs.wait("SYS_STATUS", lambda m: not m.onboard_control_sensors_health & MAV.MAV_SYS_STATUS_GEOFENCE, 2.0,
+                 "SYS_STATUS: geofence unhealthy while breached")
+        assert [kind for _, kind, _ in _fs_log(gcs)] == ["fence"]
+
+
+def _fs_log(gcs: Gcs) -> list[tuple]:
+    """The flight log's FS records (time µs, kind, action)."""
+    return gcs.sim.fcu.log.rows("FS")

@@ -275,9 +275,10 @@ def test_extended_sys_state_mission_current_servo_ekf_time(rig):
 def test_autopilot_version(rig):
     m = rig.one("AUTOPILOT_VERSION", make_status())
     caps = m.capabilities
-    for bit in (4, 8, 128, 256, 8192, 2, 131072, 1):  # MISSION_INT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED
-        assert caps & bit, bit  # and GLOBAL_INT, MAVLINK2, PARAM_FLOAT, PARAM_ENCODE_C_CAST, MISSION_FLOAT
-    for bit in (16, 32, 16384, 32768):  # not: BYTEWISE, FTP, MISSION_FENCE, MISSION_RALLY
+    for bit in (4, 8, 128, 256, 8192, 2, 131072, 1, 16384):  # MISSION_INT, COMMAND_INT, SET_POSITION_TARGET_
+        assert caps & bit, bit  # LOCAL_NED and GLOBAL_INT, MAVLINK2, PARAM_FLOAT, PARAM_ENCODE_C_CAST, MISSION_FLOAT,
+        # MISSION_FENCE
+    for bit in (16, 32, 32768):  # not: BYTEWISE, FTP, MISSION_RALLY
         assert not caps & bit, bit
     assert m.flight_sw_version >> 8 == 0x040500
 
