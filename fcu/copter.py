@@ -41,7 +41,10 @@ from fcu.failsafe import (
     FENCE_OPT_UNION,
     FENCE_POLYGON,
     FS_OPT_CONTINUE_AUTO_GCS,
+    FS_OPT_CONTINUE_AUTO_RC,
+    FS_OPT_CONTINUE_GUIDED_RC,
     FS_OPT_CONTINUE_LANDING,
+    FS_THR_CONTINUE_AUTO,
     Action,
     FailsafeInputs,
     FailsafeMonitor,
@@ -634,7 +637,7 @@ class Copter:
         return (p[0] - h[0], p[1] - h[1], p[2] - h[2])
 
     def _task_failsafe(self) -> None:
-        """The GCS, battery and geofence failsafes (fcu/failsafe.py): a STATUSTEXT and the action for each."""
+        """The GCS, radio, battery and geofence failsafes (fcu/failsafe.py): a STATUSTEXT and the action for each."""
         fs = self.fs_params
         cap = fs.fence_alt_max - fs.fence_margin if fs.fence_enable and fs.fence_type & 1 else None
         self.rtl.max_alt_m = cap
@@ -642,7 +645,7 @@ class Copter:
         b = self.battery
         inp = FailsafeInputs(self.hal.now_us(), self.armed, self.flying, self.gcs.gcs_heartbeat_us,
                              None if b is None else b.voltage_v, None if b is None else b.consumed_mah,
-                             self._rel_home(), self._fence_zone())
+                             self._rel_home(), self._fence_zone(), self.rc.valid)
         for trig in self.failsafe.update(inp):
             cleared = trig.kind.endswith("cleared")
             self.send_statustext(trig.text, SEV_WARNING if cleared else SEV_CRITICAL)
@@ -673,6 +676,13 @@ class Copter:
         opts = self.fs_params.options
         if trig.kind == "gcs" and opts & FS_OPT_CONTINUE_AUTO_GCS and self.modes.number == AUTO:
             self.send_statustext("GCS failsafe: continuing the mission (FS_OPTIONS)", SEV_WARNING)
+            return
+        if trig.kind == "radio" and self.modes.number == AUTO and (
+                opts & FS_OPT_CONTINUE_AUTO_RC or self.fs_params.thr_enable == FS_THR_CONTINUE_AUTO):
+            self.send_statustext("Radio failsafe: continuing the mission", SEV_WARNING)
+            return
+        if trig.kind == "radio" and self.modes.number == GUIDED and opts & FS_OPT_CONTINUE_GUIDED_RC:
+            self.send_statustext("Radio failsafe: continuing GUIDED (FS_OPTIONS)", SEV_WARNING)
             return
         if opts & FS_OPT_CONTINUE_LANDING and self.modes.is_landing:
             self.send_statustext("Failsafe: continuing the landing (FS_OPTIONS)", SEV_WARNING)

@@ -1,10 +1,15 @@
-"""The failsafes that answer a lost ground station, a low battery and a geofence breach (ArduCopter's).
+"""The failsafes that answer a lost ground station or radio, a low battery and a geofence breach (ArduCopter's).
 
 Parameters keep ArduCopter's names, units, values and (where they fit this vehicle) defaults:
 
 - ground station: ``FS_GCS_ENABLE``, ``FS_GCS_TIMEOUT``, with ``SYSID_MYGCS`` naming whose heartbeat
   counts (fcu/gcs.py: only that system id's, as in ArduCopter; MAVSDK is 245, QGroundControl and
   MAVProxy 255); armed only once such a heartbeat has been seen, as ArduCopter's;
+- radio (RC): ``FS_THR_ENABLE``. RC comes over MAVLink here (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL:
+  fcu/rc.py), so "the radio is lost" means the four stick overrides lapsed (``RC_OVERRIDE_TIME``)
+  after they were live while armed; a vehicle flown by missions and commands alone, which never had
+  sticks, has nothing to lose (ArduCopter, which expects a receiver, refuses to arm without one);
+  ``FS_OPTIONS`` 1 continues AUTO and 4 continues GUIDED on it, as ArduCopter's;
 - battery: ``BATT_LOW_VOLT``, ``BATT_CRT_VOLT`` (the voltage must stay below for ``BATT_LOW_TIMER``:
   a sag during a climb is not a failsafe; ArduCopter does the same with the raw voltage),
   ``BATT_LOW_MAH``, ``BATT_CRT_MAH`` (remaining capacity of ``BATT_CAPACITY``, at once),
@@ -57,6 +62,11 @@ _GCS_ACTIONS = {0: Action.NONE, 1: Action.RTL, 3: Action.RTL, 4: Action.LAND, 5:
 _BATT_ACTIONS = {0: Action.NONE, 1: Action.LAND, 2: Action.RTL, 3: Action.RTL, 4: Action.LAND, 5: Action.TERMINATE,
                  6: Action.RTL, 7: Action.BRAKE}
 _FENCE_ACTIONS = {0: Action.NONE, 1: Action.RTL, 2: Action.LAND, 4: Action.BRAKE}
+_THR_ACTIONS = {0: Action.NONE, 1: Action.RTL, 2: Action.RTL, 3: Action.LAND, 4: Action.RTL, 5: Action.LAND,
+                6: Action.RTL, 7: Action.BRAKE}
+FS_THR_CONTINUE_AUTO = 2  # FS_THR_ENABLE 2: RTL, but AUTO continues its mission (ArduCopter's older spelling)
+FS_OPT_CONTINUE_AUTO_RC = 1  # FS_OPTIONS bit 0 (RC_CONTINUE_IF_AUTO)
+FS_OPT_CONTINUE_GUIDED_RC = 4  # FS_OPTIONS bit 2 (RC_CONTINUE_IF_GUIDED)
 FS_OPT_CONTINUE_AUTO_GCS = 2  # FS_OPTIONS bit 1 (ArduCopter's FailsafeOption GCS_CONTINUE_IF_AUTO)
 FS_OPT_CONTINUE_LANDING = 8  # FS_OPTIONS bit 3 (CONTINUE_IF_LANDING): a landing goes on whatever the failsafe
 _BATT_ACT_VALUES = ((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"), (4, "SmartRTL or LAND"),
@@ -71,7 +81,7 @@ FENCE_GIVE_UP_M = 100.0  # this far outside, the vehicle lands where it is (Ardu
 
 @dataclass
 class FailsafeParams:
-    """GCS, battery and geofence failsafe parameters (ArduCopter names and values)."""
+    """GCS, radio, battery and geofence failsafe parameters (ArduCopter names and values)."""
 
     gcs_enable: int = param("FS_GCS_ENABLE", 0, "", 0, 7, "Action when the ground station's heartbeat is lost "
                             "for FS_GCS_TIMEOUT (SmartRTL is not built: its values fall back as ArduCopter's do).",
@@ -80,10 +90,18 @@ class FailsafeParams:
                                                   (6, "auto DO_LAND_START or RTL"), (7, "BRAKE or LAND")))
     gcs_timeout: float = param("FS_GCS_TIMEOUT", 5, "s", 2, 120, "Heartbeat silence that counts as a lost "
                                "ground station.")
-    options: int = param("FS_OPTIONS", 0, "", 0, 10, "Bitmask, ArduCopter's bits: 2 continue AUTO on a GCS "
-                         "failsafe, 8 continue a landing on any failsafe (its RC and pilot bits are not built).",
-                         integer=True, values=((0, "none"), (2, "continue AUTO on GCS failsafe"),
-                                               (8, "continue if landing"), (10, "both")))
+    thr_enable: int = param("FS_THR_ENABLE", 1, "", 0, 7, "Action when the pilot's RC (its MAVLink overrides) "
+                            "lapses in flight after it was live while armed (SmartRTL is not built: its values "
+                            "fall back as ArduCopter's do).", integer=True,
+                            values=((0, "disabled"), (1, "RTL"), (2, "continue AUTO, else RTL"), (3, "LAND"),
+                                    (4, "SmartRTL or RTL"), (5, "SmartRTL or LAND"), (6, "auto DO_LAND_START or RTL"),
+                                    (7, "BRAKE or LAND")))
+    options: int = param("FS_OPTIONS", 0, "", 0, 15, "Bitmask, ArduCopter's bits: 1 continue AUTO on an RC "
+                         "failsafe, 2 continue AUTO on a GCS failsafe, 4 continue GUIDED on an RC failsafe, "
+                         "8 continue a landing on any failsafe (its higher bits are not built).",
+                         integer=True, values=((0, "none"), (1, "continue AUTO on RC failsafe"),
+                                               (2, "continue AUTO on GCS failsafe"),
+                                               (4, "continue GUIDED on RC failsafe"), (8, "continue if landing")))
     batt_low_volt: float = param("BATT_LOW_VOLT", 0, "V", 0, 100, "Low-battery voltage (0: no voltage check); "
                                  "the voltage must stay below it for BATT_LOW_TIMER.")
     batt_crt_volt: float = param("BATT_CRT_VOLT", 0, "V", 0, 100, "Critical-battery voltage (0: no check).")
@@ -121,8 +139,8 @@ class FailsafeParams:
 class FailsafeInputs(NamedTuple):
     """One update's view: time (µs), armed, flying, the last GCS heartbeat (µs, None: never), the battery
     (V, mAh drawn; None: no monitor), the position relative to home (NED m; None: no home or position),
-    and how far outside the stored fence's zones the vehicle is (:class:`~fcu.fence.ZoneDistance`, m; None:
-    no zones, no origin or no position)."""
+    how far outside the stored fence's zones the vehicle is (:class:`~fcu.fence.ZoneDistance`, m; None:
+    no zones, no origin or no position), and whether the pilot's RC is live."""
 
     now_us: int
     armed: bool
@@ -132,11 +150,13 @@ class FailsafeInputs(NamedTuple):
     consumed_mah: float | None
     rel_home_ned_m: tuple[float, float, float] | None
     fence_zone: ZoneDistance | None = None
+    rc_ok: bool = False  # the pilot's four stick channels hold live overrides (fcu/rc.py ``valid``)
 
 
 class Trigger(NamedTuple):
-    """A failsafe that has just triggered: which (``"gcs"``, ``"battery low"``, ``"battery critical"``,
-    ``"fence"``), the action asked for, and the words for the STATUSTEXT."""
+    """A failsafe that has just triggered: which (``"gcs"``, ``"radio"``, ``"battery low"``,
+    ``"battery critical"``, ``"fence"``; ``"... cleared"`` when one ends), the action asked for, and the
+    words for the STATUSTEXT."""
 
     kind: str
     action: Action
@@ -174,11 +194,13 @@ def fence_outside(p: FailsafeParams, rel: tuple[float, float, float] | None,
 
 
 class FailsafeMonitor:
-    """Edge-triggered GCS, battery and fence failsafes over :class:`FailsafeParams`."""
+    """Edge-triggered GCS, radio, battery and fence failsafes over :class:`FailsafeParams`."""
 
     def __init__(self, params: FailsafeParams) -> None:
         self.params = params
         self.gcs_lost = False
+        self.rc_seen = False  # the pilot's RC was live since arming
+        self.rc_lost = False
         self.batt_level = 0  # 0 fine, 1 low, 2 critical (acted on; never goes back down in flight)
         self.fence_breached = False
         self._backup: dict[str, float] = {}  # per fence (fence_outside's keys): m outside at which a breach acts again
@@ -211,6 +233,7 @@ class FailsafeMonitor:
         now = inp.now_us
         if not inp.armed:
             self.gcs_lost = False
+            self.rc_seen = self.rc_lost = False
             self.fence_breached = False
             self._gave_up = False
             self._low_since = self._crt_since = None
@@ -226,6 +249,15 @@ class FailsafeMonitor:
             elif not silent and self.gcs_lost:
                 self.gcs_lost = False
                 out.append(Trigger("gcs cleared", Action.NONE, "GCS failsafe cleared"))
+        # -- radio: only a pilot who had the sticks can lose them
+        if inp.rc_ok:
+            self.rc_seen = True
+            if self.rc_lost:
+                self.rc_lost = False
+                out.append(Trigger("radio cleared", Action.NONE, "Radio failsafe cleared"))
+        elif self.rc_seen and not self.rc_lost and p.thr_enable:
+            self.rc_lost = True
+            out.append(Trigger("radio", _THR_ACTIONS.get(p.thr_enable, Action.RTL), "Radio failsafe: RC lost"))
         # -- battery
         level = self._battery_level(inp)
         if level > self.batt_level:

@@ -18,10 +18,10 @@ the time it was set, and the sticks are read from the channels that RCMAP_* name
 An override counts for RC_OVERRIDE_TIME after it was set (ArduPilot ``RC_Channel::has_override``:
 0 disables overrides, a negative value never times out). :meth:`RcReceiver.read` gives the
 sticks, normalised as ``RcInput`` defines them, and ``valid`` only while all four stick
-channels hold a live override; otherwise neutral sticks with ``valid`` False (the RC failsafe
-flag). Normalisation follows ArduPilot's ``RC_Channel``: roll, pitch and yaw are ±1 about
-RC_TRIM with the RC_DZ dead zone cut out and the rest rescaled so full deflection still reads
-±1 (``pwm_to_angle_dz_trim``); throttle is 0..1 over RC_MIN..RC_MAX.
+channels hold a live override; otherwise neutral sticks with ``valid`` False (the radio failsafe,
+``FS_THR_ENABLE`` in fcu/failsafe.py, acts on it). Normalisation follows ArduPilot's
+``RC_Channel``: roll, pitch and yaw are ±1 about RC_TRIM with the RC_DZ dead zone cut out and the
+rest rescaled so full deflection still reads ±1 (``pwm_to_angle_dz_trim``); throttle is 0..1 over RC_MIN..RC_MAX.
 
 Bad input never raises: non-finite or non-integer values and pulses outside
 [:data:`PWM_ABS_MIN_US`, :data:`PWM_ABS_MAX_US`] are ignored and counted, MANUAL_CONTROL

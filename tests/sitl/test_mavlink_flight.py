@@ -638,25 +638,26 @@ def test_pilot_modes_by_rc_override(tmp_path):
         gcs.run_for(2.0)
         assert speed_xy(local(gcs)) < 0.1  # and stays stopped
 
-        # RC_CHANNELS_OVERRIDE stops in ALT_HOLD, sticks centred: past RC_OVERRIDE_TIME the vehicle
-        # has no pilot input (no RC failsafe yet): it stays in ALT_HOLD, level, at its altitude.
+        # RC_CHANNELS_OVERRIDE stops in ALT_HOLD: past RC_OVERRIDE_TIME (3 s) the pilot's RC is lost and the
+        # radio failsafe (FS_THR_ENABLE 1, ArduCopter's default: RTL) brings the vehicle home and lands it.
         gcs.set_mode(ALT_HOLD)
         gcs.run_for(1.0)
         sticks.on = False
-        t_stop, z_stop = gcs.sim.t_us, local(gcs).z
-        gcs.run_for(8.0)
-        after = gcs.of("LOCAL_POSITION_NED", t_stop)
-        assert max(abs(m.z - z_stop) for m in after) < 0.3 and spread_m(after) < 1.0, (
-            max(abs(m.z - z_stop) for m in after), spread_m(after))
-        assert gcs.mode() == ALT_HOLD and gcs.last("EXTENDED_SYS_STATE").landed_state == IN_AIR
-
-        gcs.set_mode(LAND)
-        wait_disarmed_on_ground(gcs, 30.0, "landed and disarmed in LAND")
+        t_stop = gcs.sim.t_us
+        gcs.wait("HEARTBEAT", lambda m: m.custom_mode == RTL, 6.0, "RTL on the radio failsafe")
+        reaction_s = (gcs.msgs[-1][0] - t_stop) / US
+        assert 2.8 < reaction_s < 3.6, reaction_s  # the last override + RC_OVERRIDE_TIME + the 10 Hz check
+        assert any("Radio failsafe: RC lost" in t for t in gcs.texts()), gcs.texts()
+        wait_disarmed_on_ground(gcs, 60.0, "home and landed on the radio failsafe")
+        home = gcs.sim.fcu.home_ned_m
+        end = local(gcs)
+        assert math.hypot(end.x - home[0], end.y - home[1]) < 1.0
         assert not any("internal error" in t for t in gcs.texts()), gcs.texts()
 
 
 def test_manual_control_drives_alt_hold_and_losing_rc_holds_altitude(tmp_path):
     with vehicle(tmp_path) as gcs:
+        gcs.set_param("FS_THR_ENABLE", 0)  # the radio failsafe off: what ALT_HOLD itself does without sticks
         guided_hover(gcs, 3.0)
         axes = {"x": 0, "y": 0, "z": 500, "r": 0}
         state = {"on": True, "last": None}

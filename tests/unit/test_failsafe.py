@@ -1,4 +1,5 @@
-"""The GCS, battery and geofence failsafes' bookkeeping (fcu/failsafe.py): when each triggers, once, and clears."""
+"""The GCS, radio, battery and geofence failsafes' bookkeeping (fcu/failsafe.py): when each triggers, once,
+and clears."""
 
 from __future__ import annotations
 
@@ -25,6 +26,25 @@ def test_gcs_failsafe_needs_a_heartbeat_seen_triggers_once_after_the_timeout_and
     assert m2.update(inputs(10.0, hb_s=0.0))[0].action == Action.LAND
     assert FailsafeMonitor(FailsafeParams(gcs_enable=0)).update(inputs(10.0, hb_s=0.0)) == []
     assert m.update(inputs(50.0, armed=False, hb_s=0.0)) == [] and not m.gcs_lost
+
+
+def test_radio_failsafe_only_after_the_sticks_were_live_while_armed_once_and_clears():
+    m = FailsafeMonitor(FailsafeParams())  # FS_THR_ENABLE 1 (RTL), ArduCopter's default
+    assert m.update(inputs(1.0)._replace(rc_ok=False)) == []  # never had sticks (missions, GUIDED): no failsafe
+    assert m.update(inputs(2.0)._replace(rc_ok=True)) == []
+    (t,) = m.update(inputs(3.0)._replace(rc_ok=False))
+    assert (t.kind, t.action, t.text) == ("radio", Action.RTL, "Radio failsafe: RC lost")
+    assert m.update(inputs(4.0)._replace(rc_ok=False)) == []  # once
+    (t,) = m.update(inputs(5.0)._replace(rc_ok=True))
+    assert t.kind == "radio cleared"
+    assert m.update(inputs(6.0, armed=False)._replace(rc_ok=True)) == [] and not m.rc_seen
+    assert m.update(inputs(7.0)._replace(rc_ok=False)) == []  # a new arming: the sticks must be live first
+    land = FailsafeMonitor(FailsafeParams(thr_enable=3))
+    land.update(inputs(1.0)._replace(rc_ok=True))
+    assert land.update(inputs(2.0)._replace(rc_ok=False))[0].action == Action.LAND
+    off = FailsafeMonitor(FailsafeParams(thr_enable=0))
+    off.update(inputs(1.0)._replace(rc_ok=True))
+    assert off.update(inputs(2.0)._replace(rc_ok=False)) == []
 
 
 def test_a_voltage_sag_shorter_than_the_timer_is_not_a_failsafe_but_a_held_low_voltage_is():
