@@ -116,8 +116,12 @@ def swing(estimator: str, feed_forward: bool, seed: int, move: bool = True) -> d
         sim.close()
 
 
-def pickup(estimator: str, seed: int) -> dict:
-    """Hover low over the package, reach, grab, stow, climb: is the package carried?"""
+def pickup(estimator: str, seed: int, preset: int | None = None) -> dict:
+    """Hover low over the package, reach, grab, stow, climb: is the package carried?
+
+    ``preset``: the simulator's SIM_PRESET (None: its default, realistic). On realistic sensors the RTK
+    fix's error (2-3 cm) can exceed the gripper's alignment margin over the package.
+    """
     # Hover so that the example reach puts the grasp centre at the package's centre.
     body_height = EXAMPLE_REACH_A_M[2] + MOUNT_BELOW_ORIGIN_M + PACKAGE_HALF_M
     # The vehicle faces east at start (PyBullet yaw 0): arm frame x is east.
@@ -125,13 +129,19 @@ def pickup(estimator: str, seed: int) -> dict:
     sim = Simulation(SimConfig(physics=PhysicsConfig(arm=True), seed=seed, package=pkg))
     try:
         c = sim.fcu
+        if preset is not None:
+            c.params.set("SIM_PRESET", preset)
         _hover(sim, estimator, body_height - sim.physics.rest_height_m, grab_at_boot=False)
         c.grip(False)
         sim.run_for(1.5)
         x, y, z = EXAMPLE_REACH_A_M
+        miss = math.dist(sim.physics.truth().pos_ned_m[:2], c.ref.pos_ned_m[:2])
         c.manip_reach((x, y, z - PICKUP_CLEARANCE_M))
         _wait_arm(sim, ArmMode.MOVING, 1.0)
-        _wait_arm(sim, ArmMode.HOLDING, 20.0)
+        if not sim.run_until(lambda: c.arm_out.status.mode in (ArmMode.HOLDING, ArmMode.FAULT), 20.0,
+                             raise_on_timeout=False) or c.arm_out.status.mode == ArmMode.FAULT:
+            return {"pickup_ok": False, "package_height_m": sim.arm_sim.package_pos_enu()[2],
+                    "grasps": sim.arm_sim.grasp_count, "miss_m": miss, "arm_fault": c.arm_out.status.fault.name}
         sim.run_for(1.0)
         c.grip(True)
         sim.run_until(lambda: c.payload_kg > 0.0, 5.0, raise_on_timeout=False)
@@ -144,7 +154,7 @@ def pickup(estimator: str, seed: int) -> dict:
         sim.run_for(2.0)
         pkg_z = sim.arm_sim.package_pos_enu()[2]
         ok = grabbed and sim.arm_sim.holding and pkg_z > 0.8 and c.payload_kg > 0.0
-        return {"pickup_ok": ok, "package_height_m": pkg_z, "grasps": sim.arm_sim.grasp_count}
+        return {"pickup_ok": ok, "package_height_m": pkg_z, "grasps": sim.arm_sim.grasp_count, "miss_m": miss}
     finally:
         sim.close()
 
@@ -161,7 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     with_ff = swing(args.estimator, True, args.seed)
     without = swing(args.estimator, False, args.seed)
     still = swing(args.estimator, True, args.seed, move=False)
-    pick = pickup(args.estimator, args.seed)
+    pick = pickup(args.estimator, args.seed)  # realistic sensors (the default)
+    pick_ideal = pickup(args.estimator, args.seed, preset=0)
     result = {
         "ik_roundtrip_max_m": ik,
         "ik_targets": 10_000,
@@ -174,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         "package_held_through_swing": with_ff["held"] and without["held"],
         "pickup_ok": pick["pickup_ok"],
         "pickup_package_height_m": round(pick["package_height_m"], 3),
+        "pickup_miss_m": round(pick["miss_m"], 4),
+        "pickup_ideal_ok": pick_ideal["pickup_ok"],
+        "pickup_ideal_miss_m": round(pick_ideal["miss_m"], 4),
         "estimator": args.estimator,
         "seed": args.seed,
     }
@@ -198,8 +212,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['hover_tilt_deg']['no_ff']:.3f}° | ≤ 1° with |",
             f"| the same hover with the arm still (the estimator's and controller's floor) | "
             f"{r['hover_floor']['excursion_m']:.4f} m, {r['hover_floor']['tilt_deg']:.3f}° | |",
-            f"| pick-up of the package from the ground while hovering | {'ok' if r['pickup_ok'] else 'FAILED'} "
-            f"(package at {r['pickup_package_height_m']:.2f} m after the climb) | ok |",
+            f"| pick-up of the package from the ground while hovering, realistic sensors | "
+            f"{'ok' if r['pickup_ok'] else 'FAILED'} (package at {r['pickup_package_height_m']:.2f} m after the "
+            f"climb; the vehicle {r['pickup_miss_m'] * 100:.1f} cm off its point as the arm reaches) | ok |",
+            f"| the same on the ideal preset (best case) | {'ok' if r['pickup_ideal_ok'] else 'FAILED'} "
+            f"({r['pickup_ideal_miss_m'] * 100:.1f} cm off) | ok |",
         ]))
     print_json(result)
     return 0

@@ -2,12 +2,12 @@
 
     python bench/estimator.py --gnss rtk --json
     python bench/estimator.py --gnss standard --json
-    python bench/estimator.py --gnss rtk --preset realistic --json
+    python bench/estimator.py --gnss rtk --preset ideal --json
 
-``--preset realistic`` flies the simulator's realistic sensors and vehicle (SIM_PRESET 1: vibration,
-RTK drift and float episodes, scale and misalignment errors, turn-on biases, ground effect, ...), the
-case issue 11's targets are set for; ``--set NAME=VALUE`` changes a parameter after the preset (an
-ablation: ``--set SIM_VIB_ACC=0``).
+The default is the simulator's realistic sensors and vehicle (SIM_PRESET 1: vibration, RTK drift and
+float episodes, scale and misalignment errors, turn-on biases, ground effect, ...), the case issue 11's
+targets are set for; ``--preset ideal`` is the best case, labelled so. ``--set NAME=VALUE`` changes a
+parameter after the preset (an ablation: ``--set SIM_VIB_ACC=0``).
 
 Flies the delivery path with the 15-state ESKF in the loop (AHRS_EKF_TYPE 3) and
 reports estimation error (position, velocity, roll/pitch, yaw) over the flight after
@@ -49,7 +49,7 @@ from sitl.server import PRESET_NAMES as PRESETS
 TARGETS = {"pos_over_gnss": 1.2, "track_xy_m": 0.010, "track_z_m": 0.015}
 
 
-def run(gnss: str, seed: int, preset: str = "ideal", overrides: dict[str, float] | None = None) -> tuple[dict, dict]:
+def run(gnss: str, seed: int, preset: str = "realistic", overrides: dict[str, float] | None = None) -> tuple[dict, dict]:
     """Fly the path once; ``preset`` is the simulator's SIM_PRESET by name, ``overrides`` parameters set after it."""
     series: dict[str, list] = {"t": [], "p_err": [], "v_err": [], "tilt_err": [], "yaw_err": [], "est": [], "pos": []}
     inputs_log: list = []
@@ -199,7 +199,7 @@ def plot(data: dict, out: Path, gnss: str) -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--gnss", default="rtk", choices=("rtk", "standard"))
-    ap.add_argument("--preset", default="ideal", choices=tuple(PRESETS),
+    ap.add_argument("--preset", default="realistic", choices=tuple(PRESETS),
                     help="the simulator's sensor and vehicle realism (SIM_PRESET)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a parameter set after the preset (repeatable), e.g. SIM_VIB_ACC=0")
@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     result, data = run(args.gnss, args.seed, args.preset, overrides)
     if overrides:
         result["overrides"] = overrides
-    images = plot(data, args.out, args.gnss if args.preset == "ideal" else f"{args.gnss}_{args.preset}")
+    images = plot(data, args.out, args.gnss if args.preset == "realistic" else f"{args.gnss}_{args.preset}")
     r = result
     t = r["track_rms_m"]
     checks = [("ESKF position error / the receiver's own", r["pos_over_gnss"], TARGETS["pos_over_gnss"]),
@@ -230,8 +230,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, v, lim in checks:
         print(f"{name}: {v:g} (target <= {lim:g}: {'met' if v <= lim else 'NOT met'})", file=sys.stderr)
     if not args.no_doc:
-        key = f"estimator:{args.gnss}" if args.preset == "ideal" else f"estimator:{args.gnss}:{args.preset}"
-        cmd = f"python bench/estimator.py --gnss {args.gnss}" + ("" if args.preset == "ideal" else
+        key = f"estimator:{args.gnss}" if args.preset == "realistic" else f"estimator:{args.gnss}:{args.preset}"
+        cmd = f"python bench/estimator.py --gnss {args.gnss}" + ("" if args.preset == "realistic" else
                                                                  f" --preset {args.preset}") + " --json"
         update_doc_section(key, "\n".join([
             f"## Estimator: ESKF in the loop, GNSS {args.gnss}, {args.preset} sensors",

@@ -27,7 +27,7 @@ Axes (all real parameters of the simulator or the FCU; see :data:`AXES`):
 ``mass_err``            relative error of the FCU's VEH_MASS (0.1: the model is 10 % heavy); truth unchanged
 ``inertia_err``         relative error of the FCU's VEH_IXX, VEH_IYY, VEH_IZZ; truth unchanged
 ``vehicle``             ``"arm"`` (articulated arm, package per ``package``) or ``"rigid"`` (rigid block)
-``preset``              the simulator's SIM_PRESET: ``"ideal"`` or ``"realistic"`` (sitl/realism.py)
+``preset``              the simulator's SIM_PRESET: ``"realistic"`` (the default) or ``"ideal"`` (sitl/realism.py)
 ``faults``              timed fault events, times in s from the mission's start (AUTO): a table
                         ``{name = "...", events = [...]}`` or a bare list of events; an event is
                         ``{t_s = 20, param = "SIM_ENGINE_MUL", value = 0.8}`` (any parameter, SIM_*
@@ -159,7 +159,7 @@ AXES: dict[str, _Check] = {
 }
 AXIS_DEFAULTS: dict[str, Any] = {"seed": 1, "estimator": "eskf", "gnss": "rtk", "wind_speed_m_s": 0.0,
                                  "wind_from_deg": 0.0, "turbulence_m_s": 0.0, "noise_scale": 1.0, "mass_err": 0.0,
-                                 "inertia_err": 0.0, "vehicle": "arm", "faults": [], "preset": "ideal"}
+                                 "inertia_err": 0.0, "vehicle": "arm", "faults": [], "preset": "realistic"}
 FLOAT_AXES = frozenset({"wind_speed_m_s", "wind_from_deg", "turbulence_m_s", "noise_scale", "mass_err",
                         "inertia_err"})
 NOT_YET_AXES = {

@@ -136,8 +136,8 @@ def _add_sitl_parser(sub: Any, full: bool = True) -> None:
                    help="the package (arm vehicle): held in the gripper (default), none, or on the ground N,E metres "
                         "north and east of home")
     s.add_argument("--preset", choices=list(srv.PRESET_NAMES), default=None,
-                   help="the simulator's SIM_PRESET at start: ideal (all realism models off) or realistic "
-                        "(docs/simulator.md); default: as stored (ideal on a first start)")
+                   help="the simulator's SIM_PRESET at start: realistic or ideal (all realism models off; "
+                        "docs/simulator.md); default: as stored (realistic on a first start)")
     s.add_argument("--record", type=Path, default=None, metavar="DIR",
                    help="at the end, write the flight's truth (truth.csv, fcu_log.csv, sim.json) to DIR")
 

@@ -1,10 +1,9 @@
 """Realism models of the simulator that the kind default world leaves out, each a documented parameter:
 thrust that follows the battery's voltage, ground effect, IMU vibration from the rotors and sensor clipping.
 
-``SIM_PRESET`` selects a set of them: 0 "ideal" (every model here off: the behaviour all figures in
-docs/benchmarks.md were measured with) or 1 "realistic" (figures below, for a Matrice 300-class
-vehicle). The default is still "ideal": the estimator and the controllers are tuned for it, and the
-benchmarks measure it; "realistic" is the case to move to (issue 11 leaves that switch open).
+``SIM_PRESET`` selects a set of them: 1 "realistic" (the default: the figures below, for a Matrice
+300-class vehicle) or 0 "ideal" (every model here off, and the sensors' turn-on biases: the kind
+world the project flew before, kept as the labelled best case).
 
 - ``SIM_MOT_VREF`` (V): the pack voltage at which the rotors reach the airframe's full speed; the
   speed a PWM asks for scales with voltage / ``SIM_MOT_VREF`` (an ESC's RPM ceiling is proportional to
@@ -84,38 +83,38 @@ VIB_BROADBAND_HZ = 20.0  # the broadband vibration's high-pass corner (structura
 class RealismParams:
     """Realism models of the simulator (see the module)."""
 
-    preset: int = param("SIM_PRESET", 0, "", 0, 1, "Sets the realism parameters below: 0 ideal (all off), 1 a "
+    preset: int = param("SIM_PRESET", 1, "", 0, 1, "Sets the realism parameters below: 0 ideal (all off), 1 a "
                         "Matrice 300-class vehicle.", integer=True, values=((0, "ideal"), (1, "realistic")))
-    mot_vref: float = param("SIM_MOT_VREF", 0, "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
+    mot_vref: float = param("SIM_MOT_VREF", 50.0, "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
                             "their speed scales with the voltage over it (0: thrust independent of voltage).")
-    ground_effect: int = param("SIM_GND_EFFECT", 0, "", 0, 1, "Ground effect on rotor thrust (Cheeseman-Bennett).",
+    ground_effect: int = param("SIM_GND_EFFECT", 1, "", 0, 1, "Ground effect on rotor thrust (Cheeseman-Bennett).",
                                integer=True, values=((0, "off"), (1, "on")))
-    vib_acc: float = param("SIM_VIB_ACC", 0, "m/s²", 0, 100, "Accelerometer vibration: each rotor's line at hover, "
+    vib_acc: float = param("SIM_VIB_ACC", 3.0, "m/s²", 0, 100, "Accelerometer vibration: each rotor's line at hover, "
                            "per axis; broadband a quarter of it.")
-    vib_gyr: float = param("SIM_VIB_GYR", 0, "rad/s", 0, 5, "Gyro vibration: each rotor's line at hover, per axis; "
+    vib_gyr: float = param("SIM_VIB_GYR", 0.02, "rad/s", 0, 5, "Gyro vibration: each rotor's line at hover, per axis; "
                            "broadband a quarter of it.")
     acc_range: float = param("SIM_ACC_RANGE", 16, "g", 2, 32, "Accelerometer range: each axis clips at it.")
     gyr_range: float = param("SIM_GYR_RANGE", 2000, "deg/s", 125, 4000, "Gyro range: each axis clips at it.")
-    gps_float_ph: float = param("SIM_GPS_FLT_PH", 0, "1/h", 0, 3600, "RTK float episodes an hour (an RTK-fixed "
+    gps_float_ph: float = param("SIM_GPS_FLT_PH", 2.0, "1/h", 0, 3600, "RTK float episodes an hour (an RTK-fixed "
                                 "receiver only).")
     gps_float_s: float = param("SIM_GPS_FLT_S", 20, "s", 1, 3600, "Mean length of an RTK float episode.")
     gps_float_err: float = param("SIM_GPS_FLT_ERR", 0.15, "m", 0, 10, "Sigma of the float solution's extra "
                                  "position error, per axis.")
-    gps_acc_err: float = param("SIM_GPS_ACC_ERR", 0, "", 0, 2, "Log-sigma of the error of the receiver's reported "
+    gps_acc_err: float = param("SIM_GPS_ACC_ERR", 0.3, "", 0, 2, "Log-sigma of the error of the receiver's reported "
                                "accuracy (0: it reports the true sigma).")
     mag_mot_x: float = param("SIM_MAG_MOT_X", 0, "mGauss/A", -100, 100, "Compass field from motor current, body "
                              "forward, per ampere.")
     mag_mot_y: float = param("SIM_MAG_MOT_Y", 0, "mGauss/A", -100, 100, "The same, body right.")
-    mag_mot_z: float = param("SIM_MAG_MOT_Z", 0, "mGauss/A", -100, 100, "The same, body down.")
-    acc_scal: float = param("SIM_ACC_SCAL", 0, "", 0, 0.1, "Sigma of each accelerometer axis's scale-factor error.")
-    gyr_scal: float = param("SIM_GYR_SCAL", 0, "", 0, 0.1, "Sigma of each gyro axis's scale-factor error.")
-    imu_misal: float = param("SIM_IMU_MISAL", 0, "rad", 0, 0.1, "Sigma of the IMU frame's misalignment to the "
+    mag_mot_z: float = param("SIM_MAG_MOT_Z", 0.5, "mGauss/A", -100, 100, "The same, body down.")
+    acc_scal: float = param("SIM_ACC_SCAL", 0.003, "", 0, 0.1, "Sigma of each accelerometer axis's scale-factor error.")
+    gyr_scal: float = param("SIM_GYR_SCAL", 0.003, "", 0, 0.1, "Sigma of each gyro axis's scale-factor error.")
+    imu_misal: float = param("SIM_IMU_MISAL", 0.002, "rad", 0, 0.1, "Sigma of the IMU frame's misalignment to the "
                              "body, per axis.")
-    gps_rtk_drift: float = param("SIM_GPS_RTK_DRFT", 0, "m", 0, 1, "Sigma of an RTK-fixed solution's slow error "
+    gps_rtk_drift: float = param("SIM_GPS_RTK_DRFT", 0.01, "m", 0, 1, "Sigma of an RTK-fixed solution's slow error "
                                  "(600 s), per horizontal axis; 1.5x vertically.")
-    rotor_j: float = param("SIM_ROTOR_J", 0, "kg·m²", 0, 0.1, "Each rotor's moment of inertia: spin-up yaw "
+    rotor_j: float = param("SIM_ROTOR_J", 0.0017, "kg·m²", 0, 0.1, "Each rotor's moment of inertia: spin-up yaw "
                            "torque and gyroscopic torque (0: none).")
-    baro_gnd: float = param("SIM_BARO_GND", 0, "m", 0, 5, "Baro reading low by this at touchdown under hover "
+    baro_gnd: float = param("SIM_BARO_GND", 0.3, "m", 0, 5, "Baro reading low by this at touchdown under hover "
                             "thrust (rotor downwash), to nothing two rotor diameters up.")
 
 

@@ -278,10 +278,11 @@ class EkfParams:
         "EK3_MAG_I_GATE", 300, "σ×100", 100, 1000,
         "Compass yaw innovation gate in standard deviations × 100 (300 = 3σ).", integer=True)
     gps_delay_ms: int = param(
-        "EK3_GPS_DELAY", 200, "ms", 0, 500,
-        "Fusion time horizon behind the newest IMU sample (PX4 EKF2_GPS_DELAY analogue; ArduPilot keeps "
-        "GPS_DELAY_MS in the GPS library). Must cover the GNSS latency; samples carry their own validity "
-        "time, so this sizes the delay buffer.", integer=True)
+        "EK3_GPS_DELAY", 120, "ms", 0, 500,
+        "Fusion time horizon behind the newest IMU sample (PX4 EKF2_GPS_DELAY analogue, default 110 ms; "
+        "ArduPilot keeps GPS_DELAY_MS in the GPS library). Set it just above the receiver's latency: later "
+        "samples are fused late (advanced by v·lateness), and every ms beyond it is bridged by the output "
+        "predictor (200 cost 1-2 mm of tracking on the delivery path).", integer=True)
     mag_declination: float = param(
         "COMPASS_DEC", 0.0, "rad", -math.pi, math.pi,
         "Magnetic declination (true north = magnetic heading + declination), as ArduPilot's COMPASS_DEC.")
@@ -293,8 +294,9 @@ class EkfParams:
         "EK3_COV_DIV", 4, "", 1, 8,
         "IMU samples per covariance prediction (4 at 400 Hz = 100 Hz).", integer=True)
     tau_output: int = param(
-        "EK3_TAU_OUTPUT", 25, "cs", 10, 50,
-        "Time constant with which the present-time output tracks the delayed filter position/velocity.",
+        "EK3_TAU_OUTPUT", 10, "cs", 10, 50,
+        "Time constant with which the present-time output tracks the delayed filter position/velocity "
+        "(ArduPilot's default 25; 10 took 1-2 mm off each axis of the delivery path's tracking).",
         integer=True)
     hgt_source: int = param(
         "EK3_SRC1_POSZ", HGT_SOURCE_BARO, "", 1, 3, "Primary height source.", integer=True,

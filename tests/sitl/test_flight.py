@@ -31,8 +31,11 @@ def test_vehicle_rests_on_its_gear_and_pybullet_damping_is_off(sim):
     assert sim.physics.total_mass_kg() == pytest.approx(8.732)
 
 
-def test_take_off_hover_land_disarm(sim):
+@pytest.mark.parametrize(("preset", "hold_m"), [(0, 0.05), (1, 0.10)])
+def test_take_off_hover_land_disarm(sim, preset: int, hold_m: float):
+    """Both presets: "ideal" holds the hover within 5 cm as it always has, "realistic" (the default) within 10."""
     c = sim.fcu
+    c.params.set("SIM_PRESET", preset)
     sim.run_until(lambda: c.health().arm_ready, 10.0)
     c.arm()
     assert c.armed
@@ -48,7 +51,7 @@ def test_take_off_hover_land_disarm(sim):
     sim.observers.append(watch)
     sim.run_for(10.0)
     sim.observers.remove(watch)
-    assert worst[0] < 0.05
+    assert worst[0] < hold_m, worst[0]
     assert not sim.physics.collisions_enabled  # culled 5 m up: nothing to touch
     c.land()
     assert sim.run_until(lambda: not c.armed, 30.0)

@@ -686,7 +686,12 @@ def test_manual_control_drives_alt_hold_and_losing_rc_holds_altitude(tmp_path):
         t0 = gcs.sim.t_us
         axes["y"] = 300  # roll right (a lean of 0.3 x ANGLE_MAX)
         gcs.run_for(2.0)
-        assert moved_m(gcs, t0, yaw, right=True) > 1.0, moved_m(gcs, t0, yaw, right=True)
+        # ALT_HOLD holds no position, so the vehicle may already drift (an attitude estimate 0.5° off on
+        # the realistic sensors is 0.1 m/s² of lean): judge the speed the lean added to the right.
+        track = gcs.of("LOCAL_POSITION_NED", t0)
+        right = (-math.sin(yaw), math.cos(yaw))
+        gained = (track[-1].vx - track[0].vx) * right[0] + (track[-1].vy - track[0].vy) * right[1]
+        assert gained > 1.0, gained
 
         # The ground station goes quiet with the stick still right: the overrides hold for
         # RC_OVERRIDE_TIME (3 s), then the sticks count as centred: ALT_HOLD levels out (the vehicle

@@ -24,6 +24,7 @@ pytestmark = pytest.mark.sitl
 def hovering():
     sim = Simulation(SimConfig(seed=5))
     c = sim.fcu
+    c.params.set("SIM_PRESET", 0)  # the fault mechanisms measured exactly: no vibration or thrust realism on top
     sim.run_until(lambda: c.health().arm_ready, 20.0)
     c.arm()
     c.takeoff(4.0)

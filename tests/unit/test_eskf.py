@@ -199,7 +199,8 @@ def matched_params(s: Sensors, **overrides: float) -> EkfParams:
     p = EkfParams(gyro_noise=s.gyro_noise, accel_noise=s.accel_noise,
                   gyro_bias_noise=max(s.gyro_bias_rw, 1e-6), accel_bias_noise=max(s.accel_bias_rw, 1e-4),
                   pos_ne_noise=0.01, vel_ne_noise=0.01, vel_d_noise=0.01, alt_noise=s.baro_std_m,
-                  mag_noise=s.mag_std_gauss, mag_declination=DECLINATION_RAD)
+                  mag_noise=s.mag_std_gauss, mag_declination=DECLINATION_RAD,
+                  gps_delay_ms=math.ceil(s.gnss_latency_s[1] * 1000) + 10)  # the horizon covers the latency
     return replace(p, **overrides)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,9 +10,23 @@ import pytest
 
 from fcu.messages import ImuSample
 from fcu.vibration import VibrationMonitor
-from sitl.realism import GROUND_EFFECT_MAX, ROTOR_RADIUS_M, ImuRealism, RealismParams, ground_effect_factor
+from sitl.realism import (
+    GROUND_EFFECT_MAX,
+    PRESETS,
+    ROTOR_RADIUS_M,
+    ImuRealism,
+    RealismParams,
+    ground_effect_factor,
+)
 
 LEVEL = (0.0, 0.0, -9.80665)
+
+
+def ideal(**fields: float) -> RealismParams:
+    """The realism parameters of the "ideal" preset (every model off), with ``fields`` set: one model at a time."""
+    by_name = {f.metadata["param"].name: f.name for f in dataclasses.fields(RealismParams)}
+    off = {by_name[name]: value for name, value in PRESETS[0].items() if name in by_name}
+    return RealismParams(**{**off, "preset": 0, **fields})
 
 
 def test_ground_effect_follows_cheeseman_bennett_and_is_capped():
@@ -42,7 +57,7 @@ def test_vibration_has_a_line_at_the_rotor_frequency_growing_with_speed_squared(
 
 
 def test_axes_clip_at_the_range_and_say_so():
-    real = ImuRealism(RealismParams(acc_range=2.0, gyr_range=125.0), np.random.default_rng(1), 400.0)
+    real = ImuRealism(ideal(acc_range=2.0, gyr_range=125.0), np.random.default_rng(1), 400.0)
     s = real.apply(ImuSample(0, (3.0, 0.0, 0.0), (0.0, 0.0, -30.0), 2500), (0.0,) * 4)
     assert s.accel_frd_m_s2[2] == pytest.approx(-2.0 * 9.80665) and s.gyro_frd_rad_s[0] == pytest.approx(
         math.radians(125.0))
@@ -69,7 +84,7 @@ def test_rtk_float_episodes_come_at_their_rate_report_float_and_a_misreported_ac
     from fcu.messages import GnssSample
     from sitl.realism import GnssRealism
 
-    p = RealismParams(gps_float_ph=60.0, gps_float_s=20.0, gps_float_err=0.15, gps_acc_err=0.3)
+    p = ideal(gps_float_ph=60.0, gps_float_s=20.0, gps_float_err=0.15, gps_acc_err=0.3)
     g = GnssRealism(p, np.random.default_rng(5))
     fixes, errs, accs = [], [], []
     for i in range(36_000 * 2):  # 2 h at 10 Hz
@@ -84,7 +99,7 @@ def test_rtk_float_episodes_come_at_their_rate_report_float_and_a_misreported_ac
     assert float(err.std()) == pytest.approx(0.15, rel=0.3) and float(np.abs(np.array(errs)[fixes_a == 6]).max()) == 0
     ratio = np.log(np.array(accs)[fixes_a == 6] / 0.02)
     assert float(ratio.std()) == pytest.approx(0.3, rel=0.3)
-    still = GnssRealism(RealismParams(), np.random.default_rng(5))
+    still = GnssRealism(ideal(), np.random.default_rng(5))
     s = GnssSample(0, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0), 0.02, 0.035, 0.02, 6, 24)
     assert still.apply(s) is s  # ideal: untouched
 

@@ -98,7 +98,7 @@ def lag1_autocorr(x: np.ndarray) -> float:
 
 
 def test_imu_level_at_rest_reads_minus_g_on_z() -> None:
-    cfg = ImuConfig()
+    cfg = ImuConfig(gyro_bias_on=0.0, accel_bias_on=0.0)  # no turn-on bias: the noise and the walk alone
     n = 4000  # 10 s at 400 Hz
     data = imu_series(ImuModel(cfg, rng(1)), n, IMU_DT_US)
     accel_mean = data[:, 3:].mean(axis=0)
