@@ -19,23 +19,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.common import DELIVERY_PATH_1, ROOT, machine_note, print_json, publish_image, update_doc_section
 from gcs_tools.report import plot_tracking, write_summary
 from sitl.scenarios import DeliveryConfig, fly_path
+from sitl.server import PRESET_NAMES as PRESETS
 
 PAPER_RMS_M = {True: {"x": 0.037, "y": 0.037, "z": 0.012}, False: {"x": 0.038, "y": 0.038, "z": 0.011}}
 CONTROLLERS = ("pid",)
 
 
-def run(controller: str, payload: bool, seed: int, sensors: bool, estimator: str = "truth") -> tuple[dict, object]:
+def run(controller: str, payload: bool, seed: int, sensors: bool, estimator: str = "truth",
+        preset: str = "realistic") -> tuple[dict, object]:
+    """``preset``: the simulator's SIM_PRESET by name ("ideal" with the truth estimator: the paper's conditions,
+    the controller's model the simulator's own)."""
     if controller not in CONTROLLERS:
         raise SystemExit(f"unknown controller {controller!r}; available: {', '.join(CONTROLLERS)}")
     t0 = time.perf_counter()
     rec, sim = fly_path(DeliveryConfig(DELIVERY_PATH_1, speed_m_s=1.0, payload=payload, sensors=sensors, seed=seed,
-                                          estimator=estimator))
+                                          estimator=estimator,
+                                          configure=lambda c: c.params.set("SIM_PRESET", PRESETS[preset])))
     wall = time.perf_counter() - t0
     rms, mx = rec.rms(), rec.max_abs()
     result = {
         "controller": controller,
         "payload": payload,
         "estimator": sim.fcu.estimator.name,
+        "preset": preset,
         "rms_m": {k: round(v, 5) for k, v in rms.items()},
         "max_m": {k: round(v, 5) for k, v in mx.items()},
         "paper_rms_m": PAPER_RMS_M[payload],
@@ -56,13 +62,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--estimator", default="truth", choices=("truth", "eskf"),
                     help="state the controller flies on (default truth, as the tracking targets are set)")
     ap.add_argument("--no-sensors", action="store_true", help="skip the sensor models (truth needs none)")
+    ap.add_argument("--preset", default="realistic", choices=tuple(PRESETS),
+                    help="the simulator's SIM_PRESET (ideal + truth: the paper's conditions, the best case)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "tracking")
     ap.add_argument("--json", action="store_true", help="print the JSON result as the last line")
     ap.add_argument("--no-doc", action="store_true", help="do not update docs/benchmarks.md")
     args = ap.parse_args(argv)
-    result, rec = run(args.controller, args.payload, args.seed, not args.no_sensors, args.estimator)
-    tag = f"{args.controller}_{'payload' if args.payload else 'nopayload'}_{args.estimator}"
-    title = f"Delivery path 1, {args.controller.upper()}, {'with' if args.payload else 'without'} payload"
+    result, rec = run(args.controller, args.payload, args.seed, not args.no_sensors, args.estimator, args.preset)
+    tag = f"{args.controller}_{'payload' if args.payload else 'nopayload'}_{args.estimator}" + (
+        "" if args.preset == "realistic" else f"_{args.preset}")
+    title = (f"Delivery path 1, {args.controller.upper()}, {'with' if args.payload else 'without'} payload, "
+             f"{args.estimator} state, {args.preset} simulator")
     images = plot_tracking(rec, args.out, title, stem=tag)
     write_summary(args.out, title, result, images)
     if not args.no_doc:
@@ -71,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
             f"## Tracking: {title}",
             "",
             f"`python bench/tracking.py --controller {args.controller}{' --payload' if args.payload else ''}"
-            f"{' --estimator eskf' if args.estimator == 'eskf' else ''} --json`"
+            f"{' --estimator eskf' if args.estimator == 'eskf' else ''}"
+            f"{'' if args.preset == 'realistic' else ' --preset ' + args.preset} --json`"
             f" (estimator: {result['estimator']}, seed {args.seed}; {machine_note()})",
             "",
             "| axis | RMS (m) | max (m) | paper PID RMS (m) | better by |",
