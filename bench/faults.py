@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             "## Faults and failsafes",
             "",
             f"`python bench/faults.py --json` ({machine_note()}): the rigid build with the package, ESKF on RTK "
-            "(the estimator in the loop; the FCU's model from the frame's defaults), the ideal sensor preset, "
+            "(the estimator in the loop; the FCU's model from the frame's defaults), the realistic sensor preset, "
             f"GUIDED east at {SPEED:g} m/s and {ALT:g} m; the fault {INJECT_AFTER_S:g} s into the leg; LAND at the "
             "leg's end where no failsafe answers. Every fault should end landed and disarmed with nothing lost.",
             "",
