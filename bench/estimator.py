@@ -49,7 +49,8 @@ from sitl.server import PRESET_NAMES as PRESETS
 TARGETS = {"pos_over_gnss": 1.2, "track_xy_m": 0.010, "track_z_m": 0.015}
 
 
-def run(gnss: str, seed: int, preset: str = "realistic", overrides: dict[str, float] | None = None) -> tuple[dict, dict]:
+def run(gnss: str, seed: int, preset: str = "realistic",
+        overrides: dict[str, float] | None = None) -> tuple[dict, dict]:
     """Fly the path once; ``preset`` is the simulator's SIM_PRESET by name, ``overrides`` parameters set after it."""
     series: dict[str, list] = {"t": [], "p_err": [], "v_err": [], "tilt_err": [], "yaw_err": [], "est": [], "pos": []}
     inputs_log: list = []

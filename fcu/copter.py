@@ -31,7 +31,7 @@ from fcu.arm.gripper import GripperParams, GripResult, GripState
 from fcu.arm.servo_manager import ArmMode, ArmParams, ArmResult
 from fcu.control.attitude import AttitudeParams
 from fcu.control.controller import FlightController, PidCascade
-from fcu.control.mixer import GROUND_IDLE, SPOOLING_UP, THROTTLE_UNLIMITED, MotorParams
+from fcu.control.mixer import GROUND_IDLE, SPOOLING_UP, THROTTLE_UNLIMITED, MotorParams, lift_max
 from fcu.control.position import GRAVITY_M_S2, PosControlParams
 from fcu.control.rate import RateParams
 from fcu.estimation.eskf import EkfParams, Eskf
@@ -45,6 +45,8 @@ from fcu.failsafe import (
     FS_OPT_CONTINUE_GUIDED_RC,
     FS_OPT_CONTINUE_LANDING,
     FS_THR_CONTINUE_AUTO,
+    THRLOSS_STOW,
+    THRLOSS_STOW_RELEASE,
     Action,
     FailsafeInputs,
     FailsafeMonitor,
@@ -88,10 +90,11 @@ from fcu.modes.land import LandMode, LandParams
 from fcu.modes.manager import ModeManager
 from fcu.modes.rtl import RtlMode, RtlParams
 from fcu.motors import Motors
-from fcu.params import ParamError, ParamRegistry, param
+from fcu.params import LEGACY_FORMAT_VERSION, ParamError, ParamRegistry, param
 from fcu.payload import FlightPhase, Payload
 from fcu.scheduler import Scheduler, Task
 from fcu.status import SEV_CRITICAL, SEV_INFO, SEV_WARNING, StatusTextQueue
+from fcu.storage import StorageFault, storage_faults
 from fcu.supervisor import (
     LOW_THRUST_FRAC,
     STILL_SPEED_M_S,
@@ -116,6 +119,8 @@ _MAIN_PERIOD_S = 1.0 / MAIN_RATE_HZ
 EKF_TYPE_ESKF = 3
 EKF_TYPE_TRUTH = 10
 _CONTROLLED_SPOOL = (SPOOLING_UP, THROTTLE_UNLIMITED)  # spool states in which the controllers drive the motors
+BATTERY_RATE_HZ = 10  # the battery task's rate, Hz
+BATT_VOLT_FILT_HZ = 0.5  # the voltage low-pass for the thrust compensation (ArduPilot AP_MOTORS_BATT_VOLT_FILT_HZ)
 HOVER_SPEED_M_S = 0.5  # horizontal speed below which a finished GUIDED leg counts as hovering (manipulator)
 
 
@@ -191,7 +196,7 @@ class Copter:
                 self.param_problems.append(f"defaults: {err}")
         if load_params:
             self.param_problems += reg.load(hal)
-        self._params_dirty = False
+        self._params_dirty = reg.loaded_format == LEGACY_FORMAT_VERSION  # rewritten in the current format
         self._estimator_change_pending = False
         reg.subscribe(self._on_param_set)
 
@@ -199,6 +204,8 @@ class Copter:
         self.controller: FlightController = PidCascade(self.psc, self.atc, self.rat)
         self.ahrs = Ahrs(hal, self._make_estimator(), _MAIN_PERIOD_S, self.ins_params)
         self.motors = Motors(self.mot, hal.write_motors)
+        self._batt_v_filt: float | None = None  # V, for the thrust compensation (MOT_BAT_VOLT_MAX)
+        self._lift = 1.0  # thrust available over MOT_THST_MAX's (fcu/control/mixer.py lift_max)
         self._servo_pwm: dict[int, int] = {}
         self.payload = Payload(self.arm_params, self.grip_params, self._write_servos,
                                lambda text, sev=SEV_WARNING: self.send_statustext(text, sev))
@@ -252,6 +259,7 @@ class Copter:
         if problem:
             self.param_problems.append(f"signing: {problem}")
             self.send_statustext(f"Signing: key store bad: {problem}", SEV_CRITICAL)
+        self._report_storage_faults()
 
         self.TASKS = [
             # name, function, rate Hz, budget µs: the main loop, in data-flow order
@@ -268,7 +276,7 @@ class Copter:
             Task("manipulator", self._task_manipulator, ARM_RATE_HZ, 120, phase=1),
             Task("gripper", self._task_gripper, 50, 20),
             # housekeeping
-            Task("battery", self._task_battery, 10, 20),
+            Task("battery", self._task_battery, BATTERY_RATE_HZ, 20),
             Task("failsafe", self._task_failsafe, 10, 30),
             Task("logger", self._task_logger, 50, 40),
             Task("param_save", self._task_param_save, 1, 2000),
@@ -320,6 +328,17 @@ class Copter:
 
     def _on_task_error(self, task: str, err: Exception) -> None:
         self.send_statustext(f"internal error in {task}: {type(err).__name__}", SEV_CRITICAL)
+
+    def storage_faults(self) -> list[StorageFault]:
+        """The stored blobs (parameters, mission, fence) refused at their last load and not yet dealt
+        with (:mod:`fcu.storage`); the pre-arm check refuses while there is one."""
+        return storage_faults(self.params, self.mission, self.polyfence.store)
+
+    def _report_storage_faults(self) -> None:
+        """Say, at CRITICAL, which stored blobs were refused and why (at boot and after a reboot)."""
+        for fault in self.storage_faults():
+            self.send_statustext(fault.boot_text, SEV_CRITICAL)
+            self.send_statustext(f"Storage: {fault.reason}", SEV_CRITICAL)
 
     def send_statustext(self, text: str, severity: int = SEV_INFO) -> None:
         """Queue a STATUSTEXT for every ground station (≤ 50 characters are sent)."""
@@ -586,7 +605,8 @@ class Copter:
             self.act_sp = ActuatorSetpoint(self.hal.now_us(), self.sup.fs_ekf_thrust * weight, (0.0, 0.0, 0.0))
 
     def _task_motors(self) -> None:
-        res = self.motors.output(self.act_sp, self.ahrs.dt, self.armed, self.flying, self.sup_state.land_maybe)
+        res = self.motors.output(self.act_sp, self.ahrs.dt, self.armed, self.flying, self.sup_state.land_maybe,
+                                 self._lift)
         if res.reset_loops:
             self.controller.reset()
         elif res.relax_attitude:  # touching down: no integrator may wind up against the ground
@@ -627,6 +647,16 @@ class Copter:
         b = self.hal.read_battery()
         if b is not None:
             self.battery = b
+            # The voltage for the thrust compensation, low-passed at BATT_VOLT_FILT_HZ (ArduPilot's 0.5 Hz):
+            # the pack's sag under a thrust step must not chase itself through the compensation.
+            v = b.voltage_v
+            if math.isfinite(v) and v > 0.0:
+                if self._batt_v_filt is None:
+                    self._batt_v_filt = v
+                else:
+                    a = min(1.0, 2.0 * math.pi * BATT_VOLT_FILT_HZ / BATTERY_RATE_HZ)
+                    self._batt_v_filt += a * (v - self._batt_v_filt)
+                self._lift = lift_max(self.mot, self._batt_v_filt)
 
     def _rel_home(self) -> Vec3 | None:
         """The estimated position relative to home (NED, m), or None without home or position."""
@@ -645,13 +675,26 @@ class Copter:
         b = self.battery
         inp = FailsafeInputs(self.hal.now_us(), self.armed, self.flying, self.gcs.gcs_heartbeat_us,
                              None if b is None else b.voltage_v, None if b is None else b.consumed_mah,
-                             self._rel_home(), self._fence_zone(), self.rc.valid)
+                             self._rel_home(), self._fence_zone(), self.rc.valid,
+                             tuple(self.motors.throttle) if self.flying else ())
         for trig in self.failsafe.update(inp):
             cleared = trig.kind.endswith("cleared")
             self.send_statustext(trig.text, SEV_WARNING if cleared else SEV_CRITICAL)
             self.log.write("FS", (inp.now_us, trig.kind, trig.action.value))
-            if not cleared:
+            if trig.kind == "thrust loss":
+                self._thrust_loss_action()
+            elif not cleared:
                 self._failsafe_action(trig)
+
+    def _thrust_loss_action(self) -> None:
+        """ARM_THRLOSS_ACT: stow the manipulator, and release the package, to lighten a vehicle losing a rotor."""
+        act = self.fs_params.thrloss_act
+        if act >= THRLOSS_STOW and self.arm_params.enable:
+            self.manip_stow()
+            self.send_statustext("Thrust loss: stowing the arm", SEV_WARNING)
+        if act >= THRLOSS_STOW_RELEASE and self.payload_kg > 0.0:
+            self.grip(False)
+            self.send_statustext("Thrust loss: releasing the package", SEV_WARNING)
 
     def _fence_zone(self) -> ZoneDistance | None:
         """How far outside the stored fence's zones the estimate is (m; fcu/fence.py), when FENCE_TYPE has 4."""
@@ -740,6 +783,9 @@ class Copter:
                                                 manip_ok, manip_reason.removeprefix("PreArm: ")))
         if ok:
             ok, reason = self._failsafe_prearm()
+        faults = self.storage_faults()
+        if faults:  # a stored blob was bad at boot: the vehicle runs on defaults until the operator acts
+            ok, reason = False, faults[0].prearm
         if self.gcs.signing.store_fault:  # the key the operator set is lost: do not fly unsigned
             ok, reason = False, "PreArm: signing key store bad, redo SETUP_SIGNING"
         return ok, reason
@@ -960,6 +1006,7 @@ class Copter:
         self.param_problems += self.params.load(self.hal)
         self.mission.load()
         self.polyfence.load()
+        self._report_storage_faults()
         if self.gcs.signing.on:
             try:
                 self.gcs.signing.save()  # the timestamp goes on from here after the reboot

@@ -10,6 +10,10 @@ Parameters keep ArduCopter's names, units, values and (where they fit this vehic
   after they were live while armed; a vehicle flown by missions and commands alone, which never had
   sticks, has nothing to lose (ArduCopter, which expects a receiver, refuses to arm without one);
   ``FS_OPTIONS`` 1 continues AUTO and 4 continues GUIDED on it, as ArduCopter's;
+- thrust loss: a motor above 90 % of full throttle for 1 s in flight is reported as ArduCopter's
+  "Potential thrust loss (motor N)" (a weak or failing rotor: the others cannot share its load any
+  more); ``ARM_THRLOSS_ACT`` then stows the manipulator (1) and also releases the package (2), or
+  does nothing (0, the default: dropping a package is the operator's decision);
 - battery: ``BATT_LOW_VOLT``, ``BATT_CRT_VOLT`` (the voltage must stay below for ``BATT_LOW_TIMER``:
   a sag during a climb is not a failsafe; ArduCopter does the same with the raw voltage),
   ``BATT_LOW_MAH``, ``BATT_CRT_MAH`` (remaining capacity of ``BATT_CAPACITY``, at once),
@@ -71,6 +75,10 @@ FS_OPT_CONTINUE_AUTO_GCS = 2  # FS_OPTIONS bit 1 (ArduCopter's FailsafeOption GC
 FS_OPT_CONTINUE_LANDING = 8  # FS_OPTIONS bit 3 (CONTINUE_IF_LANDING): a landing goes on whatever the failsafe
 _BATT_ACT_VALUES = ((0, "none"), (1, "LAND"), (2, "RTL"), (3, "SmartRTL or RTL"), (4, "SmartRTL or LAND"),
                     (5, "terminate"), (6, "auto DO_LAND_START or RTL"), (7, "BRAKE or LAND"))
+THRUST_LOSS_FRAC = 0.9  # a motor's throttle (0..1) above this ...
+THRUST_LOSS_S = 1.0  # ... for this long in flight is a potential thrust loss (ArduCopter's thrust_loss_check), s
+THRLOSS_STOW = 1  # ARM_THRLOSS_ACT values
+THRLOSS_STOW_RELEASE = 2
 FENCE_ALT = 1
 FENCE_CIRCLE = 2
 FENCE_POLYGON = 4  # the stored inclusion / exclusion polygons and circles (ArduCopter's "Polygon")
@@ -116,6 +124,9 @@ class FailsafeParams:
                                  values=_BATT_ACT_VALUES)
     batt_fs_crt_act: int = param("BATT_FS_CRT_ACT", 0, "", 0, 7, "Action at critical battery.", integer=True,
                                  values=_BATT_ACT_VALUES)
+    thrloss_act: int = param("ARM_THRLOSS_ACT", 0, "", 0, 2, "What the manipulator does at a potential thrust "
+                             "loss (a motor above 90 % for 1 s in flight).", integer=True,
+                             values=((0, "nothing"), (1, "stow the arm"), (2, "stow the arm, release the package")))
     fence_enable: int = param("FENCE_ENABLE", 0, "", 0, 1, "Geofence on.", integer=True,
                               values=((0, "off"), (1, "on")))
     fence_type: int = param("FENCE_TYPE", 7, "", 1, 7, "Bitmask: 1 maximum altitude, 2 circle about home, "
@@ -151,10 +162,11 @@ class FailsafeInputs(NamedTuple):
     rel_home_ned_m: tuple[float, float, float] | None
     fence_zone: ZoneDistance | None = None
     rc_ok: bool = False  # the pilot's four stick channels hold live overrides (fcu/rc.py ``valid``)
+    motor_throttle: tuple[float, ...] = ()  # each motor's throttle, 0..1 (empty: not flying or no motors)
 
 
 class Trigger(NamedTuple):
-    """A failsafe that has just triggered: which (``"gcs"``, ``"radio"``, ``"battery low"``,
+    """A failsafe that has just triggered: which (``"gcs"``, ``"radio"``, ``"thrust loss"``, ``"battery low"``,
     ``"battery critical"``, ``"fence"``; ``"... cleared"`` when one ends), the action asked for, and the
     words for the STATUSTEXT."""
 
@@ -201,6 +213,8 @@ class FailsafeMonitor:
         self.gcs_lost = False
         self.rc_seen = False  # the pilot's RC was live since arming
         self.rc_lost = False
+        self.thrust_loss = False  # reported since arming
+        self._hi_since: int | None = None
         self.batt_level = 0  # 0 fine, 1 low, 2 critical (acted on; never goes back down in flight)
         self.fence_breached = False
         self._backup: dict[str, float] = {}  # per fence (fence_outside's keys): m outside at which a breach acts again
@@ -234,6 +248,8 @@ class FailsafeMonitor:
         if not inp.armed:
             self.gcs_lost = False
             self.rc_seen = self.rc_lost = False
+            self.thrust_loss = False
+            self._hi_since = None
             self.fence_breached = False
             self._gave_up = False
             self._low_since = self._crt_since = None
@@ -258,6 +274,17 @@ class FailsafeMonitor:
         elif self.rc_seen and not self.rc_lost and p.thr_enable:
             self.rc_lost = True
             out.append(Trigger("radio", _THR_ACTIONS.get(p.thr_enable, Action.RTL), "Radio failsafe: RC lost"))
+        # -- thrust loss: one motor pinned near full throttle
+        thr = inp.motor_throttle
+        if inp.flying and thr and max(thr) > THRUST_LOSS_FRAC:
+            if self._hi_since is None:
+                self._hi_since = now
+            elif now - self._hi_since >= THRUST_LOSS_S * US_PER_S and not self.thrust_loss:
+                self.thrust_loss = True
+                motor = max(range(len(thr)), key=thr.__getitem__) + 1
+                out.append(Trigger("thrust loss", Action.NONE, f"Potential thrust loss (motor {motor})"))
+        else:
+            self._hi_since = None
         # -- battery
         level = self._battery_level(inp)
         if level > self.batt_level:

@@ -10,8 +10,9 @@ filled here by the services that own each protocol:
 - RC input (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL) when the pilot modes are built;
 - MAVLink2 signing (:mod:`fcu.mavlink.signing`): SETUP_SIGNING, the stored key, the rejection counters.
 
-Three scheduler rows run it: ``gcs_receive`` first in the tick (every byte that arrived is
-parsed and handled, so a mission item is answered by the next request in the same tick),
+Three scheduler rows run it: ``gcs_receive`` first in the tick (what arrived is parsed and
+handled within each link's per-tick budget, :mod:`fcu.mavlink.link`, so a mission item is
+answered by the next request in the same tick),
 ``gcs_update`` at 50 Hz (upload time-outs, deferred acknowledgements, MISSION_ITEM_REACHED
 and MISSION_CURRENT on progress) and ``gcs_send`` last (the parameter list in progress,
 STATUSTEXT, then the streams that are due). The :class:`~fcu.status.VehicleStatus`
@@ -91,8 +92,8 @@ class GcsServices:
 
     # ---------------------------------------------------------------- scheduler rows
     def receive(self) -> None:
-        """gcs_receive: parse and handle every byte that arrived on the live links (connected or heard
-        from; the list is refreshed at 50 Hz, so a new peer is served within 20 ms)."""
+        """gcs_receive: parse and handle what arrived on the live links, within each link's per-tick budget
+        (connected or heard from; the list is refreshed at 50 Hz, so a new peer is served within 20 ms)."""
         self.link.service(self._live)
 
     def send(self) -> None:
@@ -159,6 +160,12 @@ class GcsServices:
         return self.v.auto.runner.set_current(seq)
 
     # ---------------------------------------------------------------- queries
+    @property
+    def handler_errors(self) -> int:
+        """MAVLink handlers that raised since boot, every channel (the link catches, counts and reports each
+        as STATUSTEXT; ``link.channels[k].stats.last_error`` says which message and what it raised)."""
+        return sum(ch.stats.handler_errors for ch in self.link.channels)
+
     def mission_nav_items(self) -> int:
         """Navigation items of the stored mission (after home)."""
         return sum(1 for it in self.v.mission.items[1:] if it.is_nav)

@@ -16,7 +16,11 @@ Contract:
   this build; ArduPilot's SERVOn_FUNCTION remapping is not implemented).
 - ``read_joints`` returns the arm servos' feedback (joint encoders, jaw state), or None
   when there is no new sample or no arm.
-- ``storage_*`` read and atomically replace a named blob (parameters, logs).
+- ``storage_*`` read and atomically replace a named blob (parameters, mission, fence, signing key):
+  a reader sees the old or the new blob, never a mix, also after a crash or a power cut. The FCU
+  does not rely on it alone: every blob carries its own format version and CRC-32 and a bad one is
+  refused at boot (``fcu/storage.py``). ``storage_read`` may raise OSError; the loaders take that as
+  a bad blob.
 - ``link_*`` move raw bytes to and from the ground-station links, one byte stream per
   channel (``0 .. link_channels() - 1``: a serial port, a radio, a TCP client, a UDP
   peer); the MAVLink codec in ``fcu/mavlink/`` frames them, one parser per channel.

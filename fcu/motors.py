@@ -72,12 +72,15 @@ class Motors:
         self.state = self.desired = SHUT_DOWN
         self.ramp = 0.0
 
-    def output(self, sp: ActuatorSetpoint, dt: float, allowed: bool, flying: bool, land_maybe: bool) -> MotorOutput:
+    def output(self, sp: ActuatorSetpoint, dt: float, allowed: bool, flying: bool, land_maybe: bool,
+               lift: float = 1.0) -> MotorOutput:
         """Advance the spool state by ``dt`` (s), mix ``sp`` and write the PWM outputs.
 
         allowed: the final gate (armed); False forces SHUT_DOWN this very tick.
         flying: airborne (while spooling before take-off the loops are held reset).
         land_maybe: touching down; thrust keeps priority over attitude in the mixer.
+        lift: the thrust available over MOT_THST_MAX's (:func:`fcu.control.mixer.lift_max`, the pack's
+        voltage): the demand is divided by it, so the throttle delivers the thrust asked for.
         """
         p = self.p
         if not allowed and self.state != SHUT_DOWN:
@@ -95,7 +98,12 @@ class Motors:
             sat = NO_SATURATION
             reset = True
         else:
-            res = mix(p, sp.thrust_n, sp.torque_frd_nm, not land_maybe)
+            if lift != 1.0:
+                k = 1.0 / lift
+                t = sp.torque_frd_nm
+                res = mix(p, sp.thrust_n * k, (t[0] * k, t[1] * k, t[2] * k), not land_maybe)
+            else:
+                res = mix(p, sp.thrust_n, sp.torque_frd_nm, not land_maybe)
             relax = land_maybe
             sat = res.saturation
             if state == THROTTLE_UNLIMITED:

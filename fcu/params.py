@@ -8,18 +8,37 @@ is the only writer, so every change is range-checked.
 
 The registry serves the MAVLink parameter protocol (stable index order), persists to
 the HAL's storage atomically, and renders ``docs/parameters.md``.
+
+Stored blob (:data:`STORAGE_NAME`), format :data:`PARAMS_FORMAT_VERSION`: one header line, then
+the text of :meth:`ParamRegistry.dumps` (``NAME,value`` lines, as Mission Planner's .param files)::
+
+    #QAPM 2 <body bytes, decimal> <CRC-32 of the body, 8 lower-case hex digits>\n
+    NAME,value\n ...
+
+The header is a comment to any .param reader (an older build of this firmware included). A blob
+is loaded whole or not at all: its header must be exactly the one this firmware would write for
+its body (length and CRC-32), else nothing of it is applied, the defaults stay, and
+:attr:`ParamRegistry.store_fault` says why. The headerless text of the previous build
+(:data:`LEGACY_FORMAT_VERSION`) is still read, when it is whole UTF-8 text ending in a newline
+(what that build always wrote); it has no checksum, so the vehicle rewrites it in the current
+format at its next save.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 MAX_NAME_LEN = 16
 STORAGE_NAME = "params.txt"
+PARAMS_MAGIC = b"#QAPM"
+PARAMS_FORMAT_VERSION = 2
+LEGACY_FORMAT_VERSION = 1  # the headerless text of earlier builds
+_HEADER_MAX = 64  # bytes: the header line is at most this long ("#QAPM 2 4294967295 ffffffff\n" is 28)
 
 
 class ParamError(ValueError):
@@ -84,6 +103,55 @@ def param(
     return field(default=int(default) if integer else float(default), metadata={"param": meta})
 
 
+def encode_params_blob(text: str) -> bytes:
+    """The stored blob of the text form ``text`` (see the module's docstring)."""
+    body = text.encode()
+    return _params_header(len(body), zlib.crc32(body)) + body
+
+
+def _params_header(n_bytes: int, crc: int) -> bytes:
+    return b"%s %d %d %08x\n" % (PARAMS_MAGIC, PARAMS_FORMAT_VERSION, n_bytes, crc)
+
+
+def decode_params_blob(blob: bytes) -> tuple[str, int] | str:
+    """(text, format version) of a stored parameter blob, or the reason it is refused. Never raises.
+
+    A blob that starts with ``#`` or names ``QAPM`` in its first line is taken as the current format
+    (so that a damaged header is not read as headerless text); any other is the legacy text.
+    """
+    if not blob:
+        return f"{STORAGE_NAME} is empty"
+    first = blob[:_HEADER_MAX].split(b"\n", 1)[0]
+    if blob[:1] == b"#" or PARAMS_MAGIC[1:] in first:
+        nl = blob.find(b"\n", 0, _HEADER_MAX)
+        if nl < 0:
+            return f"{STORAGE_NAME} header cut or damaged"
+        fields = blob[:nl].split(b" ")
+        if len(fields) != 4 or fields[0] != PARAMS_MAGIC:
+            return f"{STORAGE_NAME} header damaged"
+        if fields[1] != b"%d" % PARAMS_FORMAT_VERSION:
+            return f"{STORAGE_NAME} format {fields[1][:8].decode(errors='replace')} unknown"
+        body = blob[nl + 1:]
+        if blob[:nl + 1] != _params_header(len(body), zlib.crc32(body)):
+            try:
+                want = int(fields[2])
+            except ValueError:
+                return f"{STORAGE_NAME} header damaged"
+            if want != len(body):
+                return f"{STORAGE_NAME} is {len(body)} bytes after its header, want {want} (partial write?)"
+            return f"{STORAGE_NAME} CRC mismatch"
+        version = PARAMS_FORMAT_VERSION
+    else:
+        body = blob
+        if not body.endswith(b"\n") or b"\0" in body:
+            return f"{STORAGE_NAME} (format {LEGACY_FORMAT_VERSION}) is cut short or damaged"
+        version = LEGACY_FORMAT_VERSION
+    try:
+        return body.decode(), version
+    except UnicodeDecodeError:
+        return f"{STORAGE_NAME} is not UTF-8 text"
+
+
 class _Storage(Protocol):
     def storage_read(self, name: str) -> bytes | None: ...
 
@@ -114,6 +182,8 @@ class ParamRegistry:
         self._aliases: dict[str, str] = {}  # alias -> parameter name
         self._order: list[str] = []
         self._listeners: list[Callable[[str, float], None]] = []
+        self.store_fault = ""  # why the stored blob was refused at the last load (empty: none); pre-arm reads it
+        self.loaded_format: int | None = None  # format version of the blob last loaded (None: none stored)
 
     # -- building -------------------------------------------------------------------
     def add_group(self, group: Any, title: str) -> Any:
@@ -227,17 +297,32 @@ class ParamRegistry:
         return problems
 
     def save(self, storage: _Storage) -> None:
-        storage.storage_write(STORAGE_NAME, self.dumps().encode())
+        """Persist every value (one atomic blob write; raises what ``storage_write`` raises)."""
+        storage.storage_write(STORAGE_NAME, encode_params_blob(self.dumps()))
 
     def load(self, storage: _Storage) -> list[str]:
-        """Load persisted values, if any; returns the problems found."""
-        blob = storage.storage_read(STORAGE_NAME)
-        if blob is None:
-            return []
+        """Load persisted values, if any; returns the problems found. Never raises.
+
+        A blob that fails its checks (see the module's docstring), or a storage that cannot be read,
+        changes no value and sets :attr:`store_fault` (the vehicle refuses to arm on it); a good blob
+        clears it, and its lines are applied one by one (a line naming an unknown parameter or a value
+        out of range is skipped, with a problem).
+        """
         try:
-            text = blob.decode()
-        except UnicodeDecodeError:
-            return [f"{STORAGE_NAME} is not UTF-8 text; defaults kept"]
+            blob = storage.storage_read(STORAGE_NAME)
+        except OSError as err:
+            self.store_fault = f"{STORAGE_NAME} unreadable: {type(err).__name__}"
+            return [f"{self.store_fault}; values kept"]
+        self.loaded_format = None
+        if blob is None:
+            self.store_fault = ""
+            return []
+        got = decode_params_blob(bytes(blob))
+        if isinstance(got, str):
+            self.store_fault = got
+            return [f"{got}; values kept"]
+        text, self.loaded_format = got
+        self.store_fault = ""
         return self.loads(text)
 
     # -- documentation --------------------------------------------------------------

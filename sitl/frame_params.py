@@ -16,7 +16,10 @@ def frame_defaults(physics: QuadPhysics) -> dict[str, float]:
     """Parameters for the frame ``physics`` was built as."""
     mass, _com, (ixx, iyy, izz) = physics.composite_inertia()
     params: dict[str, float] = {"VEH_IXX": round(float(ixx), 4), "VEH_IYY": round(float(iyy), 4),
-                                "VEH_IZZ": round(float(izz), 4)}
+                                "VEH_IZZ": round(float(izz), 4),
+                                # the thrust compensation, as a user sets it: MOT_THST_MAX holds at the fresh
+                                # 12S pack's voltage under hover load (SIM_MOT_VREF), it stops at 3.3 V a cell
+                                "MOT_BAT_VOLT_MAX": 52.5, "MOT_BAT_VOLT_MIN": 39.6}
     if physics.cfg.arm:
         # The package, when held, is added by the FCU itself (ARM_PKG_MASS).
         params.update({"VEH_MASS": round(mass, 4), "GRIP_FB_TYPE": 1})

@@ -8,9 +8,12 @@ world the project flew before, kept as the labelled best case).
 - ``SIM_MOT_VREF`` (V): the pack voltage at which the rotors reach the airframe's full speed; the
   speed a PWM asks for scales with voltage / ``SIM_MOT_VREF`` (an ESC's RPM ceiling is proportional to
   its supply, and thrust to RPM², so a sag under load costs thrust). 0: thrust independent of voltage.
-  Realistic: 50.0 V, near the full 12S pack under hover load, so the FCU's thrust model fits a fresh
-  pack; at 3.5 V a cell (42 V) the same command gives (42/50)² ≈ 0.71 of that thrust, which the
-  controllers' integrators take up.
+  Realistic: 52.5 V, the fresh 12S LiHV pack (52.8 V full) under hover load, so the FCU's thrust
+  model fits a fresh pack; at 3.5 V a cell (42 V) the same command gives (42/52.5)² ≈ 0.64 of that
+  thrust, which the FCU's MOT_BAT_VOLT_MAX compensation (fcu/control/mixer.py) gives back. (50 V, the
+  value before, left a fresh pack 10 % stronger than the model: 12 mm of height error on truth state.)
+  The preset sets the FCU's ``MOT_BAT_VOLT_MAX`` with it (0 on "ideal", where no voltage costs thrust
+  and compensating would add it), as a user matches the board to the vehicle.
 - ``SIM_GND_EFFECT`` (0/1): rotor thrust near the ground × 1 / (1 − (R / 4z)²) (Cheeseman and Bennett,
   ARC R&M 3021, 1955), z the rotor's height above the ground, R its radius (0.27 m, a 21-inch
   propeller), capped at 1.3 (z ≤ ~0.13 m, where the formula stops holding).
@@ -67,11 +70,13 @@ PRESETS: dict[int, dict[str, float]] = {
     0: {"SIM_MOT_VREF": 0.0, "SIM_GND_EFFECT": 0, "SIM_VIB_ACC": 0.0, "SIM_VIB_GYR": 0.0, "SIM_GPS_FLT_PH": 0.0,
         "SIM_GPS_ACC_ERR": 0.0, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.0,
         "SIM_BARO_GND": 0.0, "SIM_ACC_SCAL": 0.0, "SIM_GYR_SCAL": 0.0, "SIM_IMU_MISAL": 0.0,
-        "SIM_GYR_BIAS_ON": 0.0, "SIM_ACC_BIAS_ON": 0.0, "SIM_GPS_RTK_DRFT": 0.0, "SIM_ROTOR_J": 0.0},
-    1: {"SIM_MOT_VREF": 50.0, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02, "SIM_GPS_FLT_PH": 2.0,
+        "SIM_GYR_BIAS_ON": 0.0, "SIM_ACC_BIAS_ON": 0.0, "SIM_GPS_RTK_DRFT": 0.0, "SIM_ROTOR_J": 0.0,
+        "MOT_BAT_VOLT_MAX": 0.0},
+    1: {"SIM_MOT_VREF": 52.5, "SIM_GND_EFFECT": 1, "SIM_VIB_ACC": 3.0, "SIM_VIB_GYR": 0.02, "SIM_GPS_FLT_PH": 2.0,
         "SIM_GPS_ACC_ERR": 0.3, "SIM_MAG_MOT_X": 0.0, "SIM_MAG_MOT_Y": 0.0, "SIM_MAG_MOT_Z": 0.5,
         "SIM_BARO_GND": 0.3, "SIM_ACC_SCAL": 0.003, "SIM_GYR_SCAL": 0.003, "SIM_IMU_MISAL": 0.002,
-        "SIM_GYR_BIAS_ON": 0.0017, "SIM_ACC_BIAS_ON": 0.05, "SIM_GPS_RTK_DRFT": 0.01, "SIM_ROTOR_J": 0.0017},
+        "SIM_GYR_BIAS_ON": 0.0017, "SIM_ACC_BIAS_ON": 0.05, "SIM_GPS_RTK_DRFT": 0.01, "SIM_ROTOR_J": 0.0017,
+        "MOT_BAT_VOLT_MAX": 52.5},
 }
 FLOAT_ERR_TC_S = 10.0
 RTK_DRIFT_TC_S = 600.0
@@ -85,7 +90,7 @@ class RealismParams:
 
     preset: int = param("SIM_PRESET", 1, "", 0, 1, "Sets the realism parameters below: 0 ideal (all off), 1 a "
                         "Matrice 300-class vehicle.", integer=True, values=((0, "ideal"), (1, "realistic")))
-    mot_vref: float = param("SIM_MOT_VREF", 50.0, "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
+    mot_vref: float = param("SIM_MOT_VREF", 52.5, "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
                             "their speed scales with the voltage over it (0: thrust independent of voltage).")
     ground_effect: int = param("SIM_GND_EFFECT", 1, "", 0, 1, "Ground effect on rotor thrust (Cheeseman-Bennett).",
                                integer=True, values=((0, "off"), (1, "on")))

@@ -594,10 +594,12 @@ class GnssModel:
 
 
 def isa_pressure_pa(alt_amsl_m: float) -> float:
-    """ISA static pressure, Pa, at geopotential altitude ``alt_amsl_m`` (m, troposphere)."""
-    return ISA_SEA_LEVEL_PRESSURE_PA * (
-        1.0 - ISA_LAPSE_RATE_K_M * alt_amsl_m / ISA_SEA_LEVEL_TEMPERATURE_K
-    ) ** _ISA_EXPONENT
+    """ISA static pressure, Pa, at geopotential altitude ``alt_amsl_m`` (m, troposphere).
+
+    The altitude is held within [-5 km, 40 km] (the formula's base turns negative near 44.3 km, and an
+    absurd altitude, a vehicle flown off by a bad target or a huge fault offset, would overflow)."""
+    h = min(40_000.0, max(-5_000.0, alt_amsl_m)) if math.isfinite(alt_amsl_m) else 0.0
+    return ISA_SEA_LEVEL_PRESSURE_PA * (1.0 - ISA_LAPSE_RATE_K_M * h / ISA_SEA_LEVEL_TEMPERATURE_K) ** _ISA_EXPONENT
 
 
 def isa_altitude_m(pressure_pa: float) -> float:

@@ -115,6 +115,23 @@ class ServerStats:
     udp_rx_ignored: int = 0  # datagrams from an address other than udp_out
     udp_rx_dropped: int = 0  # bytes of datagrams dropped because the FCU had RX_LIMIT waiting
     unrouted: int = 0  # bytes written to a channel nobody is on
+    wall_s: float = 0.0  # wall-clock seconds spent in the loop (serve_forever, run_for, run_until)
+    paced_ticks: int = 0  # ticks run while paced (SIM_SPEEDUP > 0)
+    paced_wall_s: float = 0.0  # wall-clock seconds those ticks took, waits included
+    paced_sim_s: float = 0.0  # simulated seconds they covered, each divided by the speed-up it was paced at
+
+    def loop_rate_hz(self, main_rate_hz: int = 400) -> float | None:
+        """FCU ticks per wall-clock second while paced, scaled to 1x (ticks / (wall s x speed-up)): the
+        main loop's rate as a board would see it; None before any paced tick."""
+        if self.paced_ticks == 0 or self.paced_wall_s <= 0.0:
+            return None
+        return main_rate_hz * self.paced_sim_s / self.paced_wall_s
+
+    def loop_rate_ratio(self, main_rate_hz: int = 400) -> float | None:
+        """:meth:`loop_rate_hz` over ``main_rate_hz``: 1.0 when every tick kept its wall-clock slot, less when
+        the loop fell behind and re-anchored (:data:`MAX_LAG_S`); None before any paced tick."""
+        rate = self.loop_rate_hz(main_rate_hz)
+        return None if rate is None else rate / main_rate_hz
 
 
 class _TcpClient:
@@ -438,13 +455,23 @@ class SitlServer:
         """Tick until ``done()`` (True), ``end_us`` of simulated time or :meth:`stop` (False)."""
         if self._closed:
             raise RuntimeError("the server is closed")
+        clock = time.perf_counter
+        started = clock()
+        try:
+            return self._loop(done, end_us)
+        finally:
+            self.stats.wall_s += clock() - started
+
+    def _loop(self, done: Callable[[], bool] | None, end_us: int | None) -> bool:
         sim = self.sim
+        stats = self.stats
         clock = time.perf_counter
         tick_s = sim.fcu_period_us * 1e-6
         wall0 = clock()
         sim0_us = sim.t_us
         control = sim.control
         paced_at = control.speedup
+        slot_start: float | None = None  # wall-clock start of the current tick's slot while paced
         while True:
             if self._stop_requested:
                 self._stop_requested = False
@@ -456,8 +483,11 @@ class SitlServer:
                 paced_at = speedup
                 wall0 = clock()
                 sim0_us = sim.t_us
+                slot_start = None
             if speedup > 0.0:
                 due = wall0 + (sim.t_us - sim0_us) * 1e-6 / speedup
+                if slot_start is None:  # the first paced tick's slot began one period before it is due
+                    slot_start = due - tick_s / speedup
                 late = clock() - due
                 if late > tick_s / speedup:
                     self.stats.late_ticks += 1
@@ -469,13 +499,21 @@ class SitlServer:
             else:
                 self._poll(None)
             # One FCU tick and the physics steps up to the next one.
+            t0_us = sim.t_us
             sim.step()
             while sim.t_us < sim.next_fcu_us:
                 sim.step()
-            self.stats.ticks += 1
+            stats.ticks += 1
             self._flush()
             self._resume_paused()
-            if done is not None and done():
+            finished = done is not None and done()
+            if slot_start is not None:  # the wall time since the last paced tick ended, against its slot
+                end = clock()
+                stats.paced_ticks += 1
+                stats.paced_sim_s += (sim.t_us - t0_us) * 1e-6 / speedup
+                stats.paced_wall_s += end - slot_start
+                slot_start = end
+            if finished:
                 return True
 
     def serve_forever(self) -> None:
@@ -672,6 +710,37 @@ def build_simulation(opts: SitlOptions) -> Simulation:
     return sim
 
 
+def load_report(server: SitlServer) -> list[str]:
+    """What the loop and the links did under load, for the stop lines of ``quadarm sitl`` (and benchmarks):
+
+    ``loop``: the main loop's rate as the server measured it (:meth:`ServerStats.loop_rate_hz`: FCU ticks
+    per wall-clock second, at 1x), late and re-anchored ticks, and the scheduler's overruns (ticks whose
+    tasks took longer than the 2.5 ms period, and the gcs_* rows over their budgets); ``link N``: the
+    input dropped by the link's budget, and the output sent and dropped per priority (critical /
+    position_attitude / other), for every channel that carried anything.
+    """
+    st = server.stats
+    fcu = server.sim.fcu
+    sched = fcu.scheduler
+    tasks = sched.stats()
+    rate = st.loop_rate_hz(sched.main_rate_hz)
+    rate_text = "not paced" if rate is None else f"{rate:.1f} Hz = {100.0 * rate / sched.main_rate_hz:.2f} %"
+    gcs_over = ", ".join(f"{name} {tasks[name].overruns}" for name in ("gcs_receive", "gcs_update", "gcs_send")
+                         if name in tasks)
+    lines = [f"loop {rate_text} of {sched.main_rate_hz} Hz over {st.paced_wall_s:.1f} s paced; {st.late_ticks} late "
+             f"ticks, {st.reanchors} re-anchored; {sched.loop_overruns} of {sched.tick_count} ticks overran "
+             f"(task overruns: {gcs_over})"]
+    counters = fcu.gcs.link.load_counters()
+    for c in counters["channels"]:
+        if not (c["rx_msgs"] or c["tx_msgs"] or c["rx_dropped"] or any(c["tx_dropped"])):
+            continue
+        sent = "/".join(str(n) for n in c["tx_sent"])
+        dropped = "/".join(str(n) for n in c["tx_dropped"])
+        lines.append(f"link {c['channel']}: in {c['rx_msgs']} msgs, {c['rx_dropped']} dropped, {c['rx_bad']} bad; "
+                     f"out sent {sent}, dropped {dropped} (critical/position_attitude/other)")
+    return lines
+
+
 def _start_line(server: SitlServer, opts: SitlOptions) -> str:
     tcp = server.tcp_address
     udp_dest = server.udp_out
@@ -736,6 +805,8 @@ def run_sitl(opts: SitlOptions, out: TextIO | None = None, err: TextIO | None = 
         st = server.stats
         print(f"quadarm sitl: stopped at {sim.t_us * 1e-6:.1f} s simulated ({st.ticks} ticks, {st.late_ticks} late, "
               f"{st.tcp_accepted} TCP clients, {st.tcp_refused} refused)", file=out, flush=True)
+        for line in load_report(server):
+            print(f"quadarm sitl: {line}", file=out, flush=True)
         try:
             sim.fcu.params.save(sim.hal)
             if sim.fcu.gcs.signing.on:

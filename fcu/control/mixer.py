@@ -52,6 +52,12 @@ class MotorParams:
                               "Time to spool from ground idle to full control.")
     arm_len: float = param("FRAME_ARM_LEN", 0.4475, "m", 0.05, 2.0,
                            "Distance from the body centre to each rotor axis (half the diagonal wheelbase).")
+    bat_volt_max: float = param("MOT_BAT_VOLT_MAX", 0, "V", 0, 100,
+                                "Pack voltage at which MOT_THST_MAX holds; below it the rotors' top speed falls "
+                                "with the voltage and the mixer asks more throttle for the same thrust (0: no "
+                                "compensation). Set it to the full pack: 4.2 V a cell.")
+    bat_volt_min: float = param("MOT_BAT_VOLT_MIN", 0, "V", 0, 100,
+                                "The compensation stops at this voltage (the pack's empty voltage, 3.3 V a cell).")
 
 
 class MixResult(NamedTuple):
@@ -60,6 +66,21 @@ class MixResult(NamedTuple):
     thrust_n: tuple[float, ...]
     throttle: tuple[float, ...]
     saturation: MixerSaturation
+
+
+def lift_max(p: MotorParams, voltage_v: float | None) -> float:
+    """Thrust available at the pack's ``voltage_v`` over MOT_THST_MAX's (1 without compensation or a voltage).
+
+    The rotors' top speed is proportional to the supply; with v = V / MOT_BAT_VOLT_MAX (V clamped to
+    [MOT_BAT_VOLT_MIN, MOT_BAT_VOLT_MAX]) the full-throttle thrust scales as (1 − e)·v + e·v² for the
+    MOT_THST_EXPO curve e, as ArduPilot's lift_max (AP_MotorsMulticopter).
+    """
+    vmax = p.bat_volt_max
+    if vmax <= 0.0 or voltage_v is None or not math.isfinite(voltage_v) or voltage_v <= 0.0:
+        return 1.0
+    v = min(vmax, max(p.bat_volt_min, voltage_v)) / vmax
+    e = p.thst_expo
+    return max(0.25, (1.0 - e) * v + e * v * v)
 
 
 def thrust_to_throttle(frac: float, expo: float) -> float:

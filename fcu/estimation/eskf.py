@@ -183,6 +183,12 @@ ARM_MAX_VEL_STD_M_S = 0.5
 ARM_MAX_TILT_STD_RAD = 0.05
 ARM_MAX_YAW_STD_RAD = 0.15
 ARM_MIN_AIDED_US = 1_000_000  # GNSS-aided for at least this long before arming, µs
+# The receiver's own quality before arming: EKF3's GPS pre-flight checks at EK3_CHECK_SCALE 100 (at least
+# 6 satellites, reported horizontal error ≤ 5 m, vertical ≤ 7.5 m, speed error ≤ 1 m/s).
+ARM_MIN_SATS = 6
+ARM_MAX_GNSS_HACC_M = 5.0
+ARM_MAX_GNSS_VACC_M = 7.5
+ARM_MAX_GNSS_SACC_M_S = 1.0
 ATT_FLAG_MAX_TILT_STD_RAD = 0.2  # attitude flag drops above this tilt σ, rad
 
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -507,6 +513,23 @@ def _transition_values(q0: Quat, q1: Quat, dv_ned: Vec3 | list[float], T: float)
     ]
 
 
+def _gnss_quality(g: GnssSample | None) -> str | None:
+    """Why the receiver's newest fix is not good enough to arm on (EKF3's pre-flight GPS checks), or None."""
+    if g is None:
+        return None
+    if g.fix_type < MIN_FIX_TYPE_3D:
+        return "GNSS: no 3D fix"
+    if g.num_sats < ARM_MIN_SATS:
+        return f"GNSS: {g.num_sats} sats, need {ARM_MIN_SATS}"
+    if not g.h_acc_m <= ARM_MAX_GNSS_HACC_M:
+        return f"GNSS: horiz error {g.h_acc_m:.1f} m > {ARM_MAX_GNSS_HACC_M:g}"
+    if not g.v_acc_m <= ARM_MAX_GNSS_VACC_M:
+        return f"GNSS: vert error {g.v_acc_m:.1f} m > {ARM_MAX_GNSS_VACC_M:g}"
+    if not g.s_acc_m_s <= ARM_MAX_GNSS_SACC_M_S:
+        return f"GNSS: speed error {g.s_acc_m_s:.1f} m/s > {ARM_MAX_GNSS_SACC_M_S:g}"
+    return None
+
+
 def _noise_sigma(reported: float, floor: float) -> float:
     """Measurement σ: the sensor's reported accuracy, not below ``floor``; floor if unreported."""
     if math.isfinite(reported) and reported > floor:
@@ -772,6 +795,8 @@ class Eskf:
             reason = "GNSS glitching"
         elif not gnss_pos_ok:
             reason = "waiting for GNSS"
+        elif (why := _gnss_quality(self._last_gnss)) is not None:
+            reason = why
         elif now - self._aided_since < ARM_MIN_AIDED_US:
             reason = "GNSS settling"
         elif not hgt_ok:

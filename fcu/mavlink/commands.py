@@ -54,6 +54,19 @@ IGNORE_YAW = 0x400
 IGNORE_YAW_RATE = 0x800
 LOCAL_FRAMES = {MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_OFFSET_NED, MAV.MAV_FRAME_BODY_NED,
                 MAV.MAV_FRAME_BODY_OFFSET_NED}
+# Where a GUIDED target, a reposition or a home may be: within MAX_TARGET_DIST_M of the EKF origin horizontally
+# (ArduCopter refuses a home farther than 50 km from it, far_from_EKF_origin) and MAX_TARGET_ALT_M of its
+# altitude (a mission item's limit, fcu.mission.validate.MAX_ALT_M). A finite 1e30 m or an altitude of 1e38 m
+# would otherwise be flown toward for ever.
+MAX_TARGET_DIST_M = 50_000.0
+MAX_TARGET_ALT_M = 10_000.0
+
+
+def within_reach(pos_ned_m: tuple[float, float, float]) -> bool:
+    """A local NED point (m, about the EKF origin) a vehicle may be sent to: finite, at most
+    :data:`MAX_TARGET_DIST_M` from the origin horizontally and :data:`MAX_TARGET_ALT_M` vertically."""
+    n, e, d = pos_ned_m
+    return is_finite(n, e, d) and math.hypot(n, e) <= MAX_TARGET_DIST_M and abs(d) <= MAX_TARGET_ALT_M
 
 
 class Command(NamedTuple):
@@ -347,7 +360,7 @@ class CommandHandler:
 
     def _reposition(self, ch: Channel, cmd: Command) -> int:
         """DO_REPOSITION: fly to a point in GUIDED (switching to GUIDED when param2 bit 0 asks)."""
-        self._finite(cmd.p1, cmd.p5, cmd.p6, cmd.p7)
+        self._finite(cmd.p1, cmd.p2, cmd.p5, cmd.p6, cmd.p7)  # p2 is a bitmask: round(inf) would raise
         if not self.v.flying:
             raise CommandRefusedError(TEMPORARILY_REJECTED, "Reposition: not flying")
         if self.v.modes.number != GUIDED:
@@ -356,6 +369,8 @@ class CommandHandler:
             else:
                 raise CommandRefusedError(TEMPORARILY_REJECTED, "Reposition: needs GUIDED mode")
         target = self._location_ned(cmd, cmd.p7)
+        if not within_reach(target):
+            raise CommandRefusedError(DENIED, "Reposition: target too far from the origin")
         speed = cmd.p1 if cmd.p1 > 0 else None
         yaw = math.radians(cmd.p4) if math.isfinite(cmd.p4) else None
         self.v.guided.goto(target, yaw, speed)
@@ -390,6 +405,8 @@ class CommandHandler:
             p = self.v.location_ned(item)
             if p is None:
                 raise CommandRefusedError(FAILED, "Home: no GNSS origin")
+            if not within_reach(p):
+                raise CommandRefusedError(DENIED, "Home: too far from the EKF origin")
             self.v.set_home(p)
         self.streams.request_once(MAV.MAVLINK_MSG_ID_HOME_POSITION)
         return ACCEPTED
@@ -543,6 +560,9 @@ class CommandHandler:
         if frame in (MAV.MAV_FRAME_LOCAL_OFFSET_NED, MAV.MAV_FRAME_BODY_OFFSET_NED):
             pos = (here[0] + pos[0], here[1] + pos[1], here[2] + pos[2])
         if use_pos:
+            if not within_reach(pos):
+                self.statustext(MAV.MAV_SEVERITY_WARNING, "Target: too far from the origin, ignored")
+                return
             v.guided.goto(pos, yaw)
         elif use_vel:
             v.guided.set_velocity(self.now_us(), vel, yaw, yaw_rate)
@@ -569,12 +589,19 @@ class CommandHandler:
                 return
             item = mi.MissionItem(0, frame, 0, x=int(msg.lat_int), y=int(msg.lon_int), z=alt)
             p = v.location_ned(item)
-            if p is not None:
+            if p is not None and not within_reach(p):
+                self.statustext(MAV.MAV_SEVERITY_WARNING, "Target: too far from the origin, ignored")
+            elif p is not None:
                 v.guided.goto(p, yaw)
         elif not mask & IGNORE_VEL:
             vel = (float(msg.vx), float(msg.vy), float(msg.vz))
-            if is_finite(*vel):
-                v.guided.set_velocity(self.now_us(), vel, yaw, None if mask & IGNORE_YAW_RATE else float(msg.yaw_rate))
+            yaw_rate = None if mask & IGNORE_YAW_RATE else float(msg.yaw_rate)
+            # the yaw and yaw rate too: a NaN yaw flown as the reference's heading makes NaN attitudes
+            if not is_finite(*vel) or (yaw is not None and not is_finite(yaw)) or \
+                    (yaw_rate is not None and not is_finite(yaw_rate)):
+                self.statustext(MAV.MAV_SEVERITY_WARNING, "Target: not finite, ignored")
+                return
+            v.guided.set_velocity(self.now_us(), vel, yaw, yaw_rate)
 
 
 def _command_errors() -> tuple[type[Exception], ...]:

@@ -57,6 +57,11 @@ STORAGE_NAME = "signing.dat"
 KEY_BYTES = 32
 TIMESTAMP_MAX = (1 << 48) - 1  # the signature's timestamp field is 48 bits (10 µs units)
 US_PER_TIMESTAMP = 10  # µs per timestamp unit
+# SETUP_SIGNING's initial_timestamp must leave this many units (10 years) before the field's end: a timestamp
+# at 2**48 - 1 never moves again, so every stream's second frame is refused as a replay, and after a restart
+# (the stored timestamp is the floor) every signed frame is, SETUP_SIGNING included: signing locked for good.
+TIMESTAMP_HEADROOM = 10 * 365 * 86_400 * 100_000
+INITIAL_TIMESTAMP_MAX = TIMESTAMP_MAX - TIMESTAMP_HEADROOM  # about the year 2094 (the field counts from 2015)
 NEW_STREAM_WINDOW = 6_000_000  # timestamp units (60 s) a new stream may lag the vehicle's timestamp
 MAX_STREAMS = 64  # (link id, sysid, compid) streams remembered; a further new stream is refused
 SAVE_PERIOD_TS = 1_000_000  # timestamp units (10 s): the stored timestamp is refreshed this often
@@ -382,7 +387,7 @@ class SigningService:
             self._refuse("key is not 32 bytes")
             return
         timestamp = msg.initial_timestamp
-        if not isinstance(timestamp, int) or not 0 <= timestamp <= TIMESTAMP_MAX:
+        if not isinstance(timestamp, int) or not 0 <= timestamp <= INITIAL_TIMESTAMP_MAX:
             self._refuse("bad initial_timestamp")
             return
         on = any(key)

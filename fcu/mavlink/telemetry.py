@@ -191,11 +191,16 @@ def _battery_fields(status: VehicleStatus) -> tuple[int, int, int]:
 
 
 def encode_sys_status(status: VehicleStatus, ch: Channel) -> Message:
-    """SYS_STATUS: sensor bitmasks, battery, and this link's receive errors (as ArduPilot's errors_comm)."""
+    """SYS_STATUS: sensor bitmasks, battery, and this link's receive errors (as ArduPilot's errors_comm) and
+    drop rate (``drop_rate_comm``, c%: messages dropped by the link's input budget over those received since
+    boot; ArduPilot sends 0)."""
     present, enabled, health = sensor_bits(status)
     mv, ca, pct = _battery_fields(status)
-    errors_comm = _int(ch.stats.rx_bad, 0, UINT16_MAX, 0)
-    return ch.mav.sys_status_encode(present, enabled, health, 0, mv, ca, pct, 0, errors_comm, 0, 0, 0, 0)
+    st = ch.stats
+    errors_comm = _int(st.rx_bad, 0, UINT16_MAX, 0)
+    received = st.rx_msgs + st.rx_dropped
+    drop_rate = _int(10_000 * st.rx_dropped / received, 0, 10_000, 0) if received else 0
+    return ch.mav.sys_status_encode(present, enabled, health, 0, mv, ca, pct, drop_rate, errors_comm, 0, 0, 0, 0)
 
 
 def encode_attitude(status: VehicleStatus, ch: Channel) -> Message:

@@ -14,8 +14,11 @@ Blob format (little-endian), version :data:`FORMAT_VERSION`::
 
 Parameters are kept as doubles, so any float a caller stores (a float32 from MAVLink, a NaN
 with its payload) comes back bit for bit. A blob that fails any check (size, magic, version,
-count, CRC, item checks) loads as an empty mission and a reason; it is left in storage as it is,
-for a look afterwards, until the next mission overwrites it.
+count, CRC, item checks) loads as an empty mission and a reason (:attr:`MissionStore.fault`, on
+which the vehicle refuses to arm until a mission is uploaded or cleared); it is left in storage as
+it is, for a look afterwards, until the next mission overwrites it. Every header field is checked
+(magic, version, the count against the length) and the CRC-32 covers the records, so any change of
+a single byte anywhere in the blob is refused (tests/sitl/test_storage_kill.py flips every bit).
 """
 
 from __future__ import annotations
@@ -108,6 +111,8 @@ class MissionStore:
         self.check = check
         self._items: tuple[MissionItem, ...] = ()
         self.version = 0  # bumped on every change of the items (replace, clear, load)
+        self._fault: str | None = None
+        self._fault_version = -1
 
     @property
     def items(self) -> tuple[MissionItem, ...]:
@@ -141,16 +146,27 @@ class MissionStore:
         """Remove every item, home included (persisted; raises as :meth:`replace` does)."""
         self.replace(())
 
+    @property
+    def fault(self) -> str | None:
+        """Why the stored blob was refused at the last :meth:`load`, until a mission replaces it
+        (an upload, a clear); else None. The vehicle refuses to arm while there is one."""
+        return self._fault if self.version == self._fault_version else None
+
     def load(self) -> str | None:
         """Read the persisted mission (at boot). Returns None when it loaded or none is stored,
-        else the reason the blob was refused; the mission is then empty. Never raises for a
-        bad blob (a failing ``storage_read`` is the HAL's to report, and still propagates)."""
-        blob = self._storage.storage_read(self.name)
+        else the reason the blob was refused (also :attr:`fault`); the mission is then empty.
+        Never raises: a storage that cannot be read (OSError) is refused like a bad blob."""
+        try:
+            blob = self._storage.storage_read(self.name)
+        except OSError as err:
+            blob, reason = None, f"{self.name} unreadable: {type(err).__name__}"
+        else:
+            reason = None
         if blob is None:
             items: tuple[MissionItem, ...] = ()
-            reason = None
         else:
             items, reason = decode_mission(bytes(blob), self.capacity, self.check)
         self._items = items
         self.version += 1
+        self._fault, self._fault_version = reason, self.version
         return reason

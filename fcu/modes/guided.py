@@ -187,7 +187,8 @@ class GuidedMode:
 
     def set_velocity(self, now_us: int, vel_ned_m_s: Vec3, yaw_rad: float | None = None,
                      yaw_rate_rad_s: float | None = None) -> None:
-        """Fly a velocity (NED, m/s), limited to the WPNAV speeds; refresh within 3 s or it stops."""
+        """Fly a velocity (NED, m/s), limited to the WPNAV speeds, and a yaw (rad) or a yaw rate (rad/s, limited
+        to WPNAV_YAW_RATE: a hostile 1e38 rad/s would spin the reference); refresh within 3 s or it stops."""
         lim = self.limits()
         vn, ve, vd = vel_ned_m_s
         h = math.hypot(vn, ve)
@@ -199,7 +200,9 @@ class GuidedMode:
             self._pending = None
         self._vel_target = (vn, ve, vd)
         self._vel_yaw = None if yaw_rad is None else wrap_pi(yaw_rad)
-        self._vel_yaw_rate = 0.0 if yaw_rate_rad_s is None else yaw_rate_rad_s
+        rate_max = math.radians(self.wpnav.yaw_rate)
+        rate = 0.0 if yaw_rate_rad_s is None or math.isnan(yaw_rate_rad_s) else yaw_rate_rad_s
+        self._vel_yaw_rate = min(max(rate, -rate_max), rate_max)
         self._vel_us = now_us
 
     def _velocity_step(self, now: int, dt: float) -> TrajectorySetpoint:

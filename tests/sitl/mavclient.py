@@ -32,6 +32,7 @@ os.environ.setdefault("MAVLINK20", "1")  # speak MAVLink 2 from the first byte (
 
 from pymavlink import mavutil, mavwp  # after MAVLINK20 is set
 
+from gcs_tools.loadgen import Rx  # one message as received: the time it arrived at (µs) and the message
 from sitl.runner import Simulation
 from sitl.server import SitlOptions, SitlServer, build_simulation
 
@@ -50,18 +51,6 @@ GLOBAL_FRAMES = frozenset({MAV.MAV_FRAME_GLOBAL, MAV.MAV_FRAME_GLOBAL_RELATIVE_A
 
 class WaitTimeoutError(AssertionError):
     """A wait ran out of simulated time (an assertion: the vehicle did not do what was expected)."""
-
-
-@dataclass(slots=True)
-class Rx:
-    """One message as received: the simulated time it arrived at (µs) and the message."""
-
-    t_us: int
-    msg: object
-
-    @property
-    def type(self) -> str:
-        return self.msg.get_type()
 
 
 Handler = Callable[["Gcs", Rx], None]

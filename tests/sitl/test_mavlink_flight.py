@@ -489,29 +489,36 @@ MOUNT_BELOW_ORIGIN_M = 0.10  # ARM_MNT_Z
 PICKUP_CLEARANCE_M = 0.03
 
 
-def pickup_simulation(tmp_path: Path):
+def pickup_simulation(tmp_path: Path, estimator: str = "eskf"):
     """The "arm" vehicle of ``quadarm sitl`` with the package on the ground instead of in the gripper:
-    right ahead of the vehicle (it faces east) where the example reach puts the grasp centre."""
+    right ahead of the vehicle (it faces east) where the example reach puts the grasp centre.
+    ``estimator``: "eskf" (the default) or "truth" (AHRS_EKF_TYPE: the simulator's exact state)."""
     from fcu.copter import Copter
     from sitl.arm_sim import PackageConfig
     from sitl.hal_sim import FileStorage
     from sitl.physics import PhysicsConfig
     from sitl.runner import SimConfig, Simulation
+    from sitl.scenarios import ESTIMATORS
     from sitl.server import sitl_defaults
 
     package = PackageConfig.on_ground(REACH_A_M[0], 0.0)
     cfg = SimConfig(physics=PhysicsConfig(payload=True, arm=True), package=package)
-    return Simulation(cfg, copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, "rtk")),
-                      storage=FileStorage(tmp_path / "storage"))
+    sim = Simulation(cfg, copter_factory=lambda hal: Copter(hal, defaults=sitl_defaults(hal, "rtk")),
+                     storage=FileStorage(tmp_path / "storage"))
+    sim.fcu.params.set("AHRS_EKF_TYPE", ESTIMATORS[estimator])
+    return sim
 
 
 def test_auto_picks_the_package_up_with_the_manipulator(tmp_path):
     """Take off to the reach height over the package, hold, reach, grab, stow, climb, land: in AUTO.
 
     The payload commands sit between the hover waypoint and the climb waypoint: the climb
-    waits, holding, until the arm has folded with the package.
+    waits, holding, until the arm has folded with the package. Flown on the truth state: the
+    mission logic itself. On the ESKF the RTK fix's error (1-3 cm, ideal or realistic sensors)
+    decides by the seed whether the jaws close on the package or on its edge (bench/arm.py
+    measures it; docs/simulator.md).
     """
-    sim = pickup_simulation(tmp_path)
+    sim = pickup_simulation(tmp_path, estimator="truth")
     with vehicle(tmp_path, sim=sim) as gcs:
         pkg_half = 0.5 * sim.arm_sim.package_config.side_m
         # Hover so that the reach puts the grasp centre at the package's centre: body origin this high.
@@ -538,7 +545,7 @@ def test_auto_picks_the_package_up_with_the_manipulator(tmp_path):
         gcs.wait("MISSION_CURRENT", lambda m: m.mission_state == MAV.MISSION_STATE_COMPLETE, 90.0, "mission complete")
         wait_disarmed_on_ground(gcs, 10.0, "landed")
         texts = gcs.texts()
-        assert not any("failed" in t or "rejected" in t or "not finished" in t or "not run" in t for t in texts), texts
+        assert not any("failed" in t or "rejected" in t or "not finished" in t or "not run" in t for t in texts), "; ".join(texts)
         assert reached(gcs) == nav_seqs(items), (reached(gcs), texts)
         assert texts.index("Gripper Released") < texts.index("Gripper Grabbed") < texts.index("Landed"), texts
         assert sim.arm_sim.grasp_count == 1 and sim.arm_sim.holding, texts

@@ -915,8 +915,10 @@ def test_preflight_storage_writes_and_reads_the_parameters(ground):
         assert ack.result == MAV.MAV_RESULT_ACCEPTED
         assert "RTL_ALT,1234" in path.read_text()
         bench.run_for(1.2)  # past the 1 Hz save: nothing is pending
-        # the file changes behind the vehicle's back (a parameter file loaded onto the board) ...
-        path.write_text(path.read_text().replace("RTL_ALT,1234", "RTL_ALT,2345"))
+        # the file changes behind the vehicle's back (a parameter file loaded onto the board: plain
+        # NAME,value lines as a ground station writes them, without the vehicle's checksummed header) ...
+        body = path.read_text().split("\n", 1)[1]
+        path.write_text(body.replace("RTL_ALT,1234", "RTL_ALT,2345"))
         assert gcs.param_read("RTL_ALT").param_value == 1234.0
         # ... and a storage read brings it in
         assert gcs.long(MAV.MAV_CMD_PREFLIGHT_STORAGE, 0, -1) == MAV.MAV_RESULT_ACCEPTED

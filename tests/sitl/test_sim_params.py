@@ -11,9 +11,11 @@ import math
 
 import pytest
 
+from fcu.copter import CommandError
 from fcu.geometry import quat_rotate
 from fcu.params import ParamError
 from sitl.faults import FaultEvent
+from sitl.physics import PhysicsConfig
 from sitl.runner import SimConfig, Simulation
 from sitl.sensors import isa_altitude_m
 
@@ -227,3 +229,49 @@ def test_a_fault_schedule_sets_parameters_and_starts_gusts_at_their_times(hoveri
     sim.run_for(2.0)
     assert sim.fcu.params.get("SIM_WIND_SPD") == 0.0 and sim.physics.wind_enu_m_s == (0.0, 0.0, 0.0)
     assert [e.param for _, e in sim.schedule.applied][-3:] == ["SIM_WIND_SPD", "gust", "SIM_WIND_SPD"]
+
+
+def test_too_few_satellites_or_a_poor_fix_refuse_arming_with_the_reason():
+    """EKF3's pre-flight GPS checks: SIM_GPS1_NUMSATS 4 refuses with the count; back to 24, arming is allowed."""
+    sim = Simulation(SimConfig(seed=6))
+    try:
+        c, reg = sim.fcu, sim.fcu.params
+        sim.run_until(lambda: c.health().arm_ready, 20.0)
+        reg.set("SIM_GPS1_NUMSATS", 4)
+        sim.run_for(0.5)
+        h = c.health()
+        assert not h.arm_ready and h.reason == "GNSS: 4 sats, need 6", h.reason
+        with pytest.raises(CommandError, match="GNSS: 4 sats, need 6"):
+            c.arm()
+        reg.set("SIM_GPS1_NUMSATS", 24)
+        sim.run_until(lambda: c.health().arm_ready, 5.0)
+        c.arm()
+        assert c.armed
+    finally:
+        sim.close()
+
+
+def test_a_thrust_loss_is_reported_and_arm_thrloss_act_stows_the_arm_and_releases_the_package():
+    from sitl.scenarios import HELD_PACKAGE
+
+    sim = Simulation(SimConfig(physics=PhysicsConfig(arm=True), seed=7, package=HELD_PACKAGE))
+    try:
+        c, reg = sim.fcu, sim.fcu.params
+        reg.set("SIM_PRESET", 0)
+        reg.set("ARM_THRLOSS_ACT", 2)
+        c.grip(True)  # the package is in the gripper at power-on
+        sim.run_until(lambda: c.health().arm_ready and c.arm_out is not None and c.arm_out.status.stowed, 30.0)
+        c.arm()
+        c.takeoff(4.0)
+        sim.run_until(lambda: c.flying and c.guided.done(sim.t_us), 30.0)
+        assert sim.arm_sim.holding
+        reg.set("SIM_ENGINE_FAIL", 0b0001)
+        reg.set("SIM_ENGINE_MUL", 0.45)
+        sim.run_for(4.0)
+        texts = [t for _, t in c.statustext]
+        assert "Potential thrust loss (motor 1)" in texts, texts
+        assert "Thrust loss: stowing the arm" in texts and "Thrust loss: releasing the package" in texts
+        assert not sim.arm_sim.holding and c.payload_kg == 0.0  # released: the vehicle is 0.5 kg lighter
+        assert c.flying and c.armed
+    finally:
+        sim.close()

@@ -35,9 +35,11 @@ def test_simstate_streams_on_request_and_matches_the_truth_and_the_estimate(tmp_
 def test_the_realistic_preset_shows_vibration_over_mavlink_and_thrust_follows_the_battery(tmp_path):
     with vehicle(tmp_path) as gcs:
         c = gcs.sim.fcu
-        gcs.set_param("SIM_PRESET", 1)
-        assert (c.params.get("SIM_VIB_ACC"), c.params.get("SIM_MOT_VREF"), c.params.get("SIM_GND_EFFECT")) == (
-            3.0, 50.0, 1)
+        gcs.set_param("SIM_PRESET", 0)
+        assert (c.params.get("SIM_VIB_ACC"), c.params.get("MOT_BAT_VOLT_MAX")) == (0.0, 0.0)
+        gcs.set_param("SIM_PRESET", 1)  # back to the default, through the parameter as a ground station sets it
+        assert (c.params.get("SIM_VIB_ACC"), c.params.get("SIM_MOT_VREF"), c.params.get("SIM_GND_EFFECT"),
+                c.params.get("MOT_BAT_VOLT_MAX")) == (3.0, 52.5, 1, 52.5)
         guided_hover(gcs, 4.0)
         gcs.set_interval(MAV.MAVLINK_MSG_ID_VIBRATION, 5.0)
         gcs.run_for(3.0)
@@ -48,8 +50,9 @@ def test_the_realistic_preset_shows_vibration_over_mavlink_and_thrust_follows_th
         pwm0 = sum(gcs.sim.hal.motor_pwm) / 4
         gcs.set_param("SIM_BATT_VOLTAGE", 46.0)  # an older pack: lower voltage, less thrust per PWM
         gcs.run_for(5.0)
-        assert sum(gcs.sim.hal.motor_pwm) / 4 > pwm0 + 15  # the controller asks more to hold the height
-        assert abs(gcs.sim.physics.truth().pos_ned_m[2] - z0) < 0.2
+        assert sum(gcs.sim.hal.motor_pwm) / 4 > pwm0 + 15  # the compensation asks more to hold the height
+        assert abs(gcs.sim.physics.truth().pos_ned_m[2] - z0) < 0.05
+        assert gcs.sim.fcu._lift < 0.85  # (46/52.5)² ≈ 0.77 under load
         gcs.set_param("SIM_PRESET", 0)
         assert c.params.get("SIM_VIB_ACC") == 0.0
 

@@ -108,3 +108,17 @@ def test_a_breach_acts_again_twenty_metres_further_out_and_lands_a_hundred_metre
     (t,) = m.update(inputs(4.0, rel=(131.0, 0.0, -5.0)))
     assert t.action == Action.LAND and "landing" in t.text
     assert m.update(inputs(5.0, rel=(200.0, 0.0, -5.0))) == []  # given up: the landing is not called off
+
+
+def test_a_motor_pinned_near_full_throttle_for_a_second_is_a_potential_thrust_loss_once():
+    m = FailsafeMonitor(FailsafeParams())
+    hover, pinned = (0.64, 0.64, 0.64, 0.64), (0.95, 0.72, 0.71, 0.56)
+    assert m.update(inputs(1.0)._replace(motor_throttle=hover)) == []
+    assert m.update(inputs(2.0)._replace(motor_throttle=pinned)) == []
+    assert m.update(inputs(2.5)._replace(motor_throttle=hover)) == []  # a burst: the timer starts again
+    assert m.update(inputs(3.0)._replace(motor_throttle=pinned)) == []
+    assert m.update(inputs(3.9)._replace(motor_throttle=pinned)) == []
+    (t,) = m.update(inputs(4.0)._replace(motor_throttle=pinned))
+    assert (t.kind, t.action, t.text) == ("thrust loss", Action.NONE, "Potential thrust loss (motor 1)")
+    assert m.update(inputs(6.0)._replace(motor_throttle=pinned)) == []  # once per arming
+    assert m.update(inputs(7.0, flying=False)._replace(motor_throttle=pinned)) == []

@@ -127,3 +127,16 @@ def test_spool_up_takes_spool_time():
         state, ramp = spool_step(state, THROTTLE_UNLIMITED, ramp, 0.0025, 0.5)
         n += 1
     assert n * 0.0025 == pytest.approx(0.5, abs=0.01)
+
+
+def test_lift_max_follows_the_pack_voltage_as_ardupilots_compensation():
+    from fcu.control.mixer import MotorParams, lift_max
+
+    p = MotorParams(bat_volt_max=52.5, bat_volt_min=39.6, thst_expo=1.0)
+    assert lift_max(p, None) == 1.0 and lift_max(p, float("nan")) == 1.0
+    assert lift_max(p, 52.5) == 1.0 and lift_max(p, 54.0) == 1.0  # clamped at MOT_BAT_VOLT_MAX
+    assert lift_max(p, 0.9 * 52.5) == pytest.approx(0.81)  # (V / Vmax)² for a quadratic curve
+    assert lift_max(p, 30.0) == pytest.approx((39.6 / 52.5) ** 2)  # clamped at MOT_BAT_VOLT_MIN
+    half = MotorParams(bat_volt_max=50.0, thst_expo=0.5)
+    assert lift_max(half, 45.0) == pytest.approx(0.5 * 0.9 + 0.5 * 0.81)
+    assert lift_max(MotorParams(), 40.0) == 1.0  # MOT_BAT_VOLT_MAX 0: no compensation
