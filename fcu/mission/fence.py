@@ -59,12 +59,12 @@ from fcu.mission.validate import (
     ACCEPTED,
     INVALID,
     INVALID_PARAM,
-    INVALID_SEQUENCE,
     MAX_LAT_E7,
     MAX_LON_E7,
     REASON_MAX_CHARS,
     UNSUPPORTED,
     UNSUPPORTED_FRAME,
+    check_each,
     check_fields,
 )
 
@@ -150,12 +150,9 @@ def check_fence(items: Sequence[MissionItem]) -> tuple[int, str, int]:
     Every item as :func:`check_fence_item` checks it, then the polygons (their vertex counts, their
     extent, that each is simple) and the single return point.
     """
-    for index, item in enumerate(items):
-        if item.seq != index:
-            return INVALID_SEQUENCE, f"seq {item.seq} at index {index}", index
-        result, why = check_fence_item(item)
-        if result != ACCEPTED:
-            return result, why, index
+    refused = check_each(items, check_fence_item)
+    if refused is not None:
+        return refused
     return_point = -1
     k = 0
     while k < len(items):

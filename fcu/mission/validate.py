@@ -32,7 +32,7 @@ A reason is at most :data:`REASON_MAX_CHARS` characters, key words first, so tha
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from fcu.control.mixer import N_MOTORS
@@ -374,6 +374,19 @@ def _check_command_specific(item: MissionItem) -> tuple[int, str]:
     return ACCEPTED, ""
 
 
+def check_each(items: Sequence[MissionItem],
+               check: Callable[[MissionItem], tuple[int, str]]) -> tuple[int, str, int] | None:
+    """The first item whose seq is not its index or that ``check`` refuses, as (``MAV_MISSION_RESULT``,
+    reason, index); None when every item passes."""
+    for index, item in enumerate(items):
+        if item.seq != index:
+            return INVALID_SEQUENCE, f"seq {item.seq} at index {index}", index
+        result, why = check(item)
+        if result != ACCEPTED:
+            return result, why, index
+    return None
+
+
 def check_mission(items: Sequence[MissionItem]) -> tuple[int, str, int]:
     """Check a whole mission (home first); returns (``MAV_MISSION_RESULT``, reason, seq).
 
@@ -382,12 +395,9 @@ def check_mission(items: Sequence[MissionItem]) -> tuple[int, str, int]:
     itself, and a backward jump encloses a navigation command (a loop of DO commands alone
     would spin the runner without flying). seq is the offending item's (-1 when accepted).
     """
-    for index, item in enumerate(items):
-        if item.seq != index:
-            return INVALID_SEQUENCE, f"seq {item.seq} at index {index}", index
-        result, why = check_item(item)
-        if result != ACCEPTED:
-            return result, why, index
+    refused = check_each(items, check_item)
+    if refused is not None:
+        return refused
     for index, item in enumerate(items):
         if index == 0 or item.command != DO_JUMP:
             continue

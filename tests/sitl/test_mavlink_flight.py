@@ -545,7 +545,8 @@ def test_auto_picks_the_package_up_with_the_manipulator(tmp_path):
         gcs.wait("MISSION_CURRENT", lambda m: m.mission_state == MAV.MISSION_STATE_COMPLETE, 90.0, "mission complete")
         wait_disarmed_on_ground(gcs, 10.0, "landed")
         texts = gcs.texts()
-        assert not any("failed" in t or "rejected" in t or "not finished" in t or "not run" in t for t in texts), "; ".join(texts)
+        bad = ("failed", "rejected", "not finished", "not run")
+        assert not any(b in t for b in bad for t in texts), "; ".join(texts)
         assert reached(gcs) == nav_seqs(items), (reached(gcs), texts)
         assert texts.index("Gripper Released") < texts.index("Gripper Grabbed") < texts.index("Landed"), texts
         assert sim.arm_sim.grasp_count == 1 and sim.arm_sim.holding, texts
