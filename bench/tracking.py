@@ -75,6 +75,10 @@ def main(argv: list[str] | None = None) -> int:
              f"{args.estimator} state, {args.preset} simulator")
     images = plot_tracking(rec, args.out, title, stem=tag)
     write_summary(args.out, title, result, images)
+    for a in "xyz":
+        v, lim = result["rms_m"][a], result["paper_rms_m"][a]
+        print(f"RMS {a}: {v:.4f} m (target < paper PID {lim:.3f} m: {'met' if v < lim else 'NOT met'})",
+              file=sys.stderr)
     if not args.no_doc:
         r, m, pp = result["rms_m"], result["max_m"], result["paper_rms_m"]
         update_doc_section(f"tracking:{tag}", "\n".join([
@@ -85,9 +89,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{'' if args.preset == 'realistic' else ' --preset ' + args.preset} --json`"
             f" (estimator: {result['estimator']}, seed {args.seed}; {machine_note()})",
             "",
-            "| axis | RMS (m) | max (m) | paper PID RMS (m) | better by |",
+            "| axis | RMS (m) | max (m) | target: below the paper PID's RMS (m) | better by |",
             "|---|---|---|---|---|",
-            *[f"| {a} | {r[a]:.4f} | {m[a]:.4f} | {pp[a]:.3f} | {pp[a] / max(r[a], 1e-9):.1f}× |" for a in "xyz"],
+            *[f"| {a} | {r[a]:.4f} | {m[a]:.4f} | {pp[a]:.3f}: {'met' if r[a] < pp[a] else 'not met'} | "
+              f"{pp[a] / max(r[a], 1e-9):.1f}× |" for a in "xyz"],
             "",
             f"Path flown in {result['path_s']} s at ≤ 1 m/s.",
             "",

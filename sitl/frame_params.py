@@ -10,6 +10,7 @@ simulated vehicle itself, as a real one would be weighed and swung.
 from __future__ import annotations
 
 from sitl.physics import QuadPhysics
+from sitl.realism import REALISTIC
 
 
 def frame_defaults(physics: QuadPhysics) -> dict[str, float]:
@@ -19,7 +20,7 @@ def frame_defaults(physics: QuadPhysics) -> dict[str, float]:
                                 "VEH_IZZ": round(float(izz), 4),
                                 # the thrust compensation, as a user sets it: MOT_THST_MAX holds at the fresh
                                 # 12S pack's voltage under hover load (SIM_MOT_VREF), it stops at 3.3 V a cell
-                                "MOT_BAT_VOLT_MAX": 52.5, "MOT_BAT_VOLT_MIN": 39.6}
+                                "MOT_BAT_VOLT_MAX": REALISTIC["MOT_BAT_VOLT_MAX"], "MOT_BAT_VOLT_MIN": 39.6}
     if physics.cfg.arm:
         # The package, when held, is added by the FCU itself (ARM_PKG_MASS).
         params.update({"VEH_MASS": round(mass, 4), "GRIP_FB_TYPE": 1})

@@ -78,6 +78,7 @@ PRESETS: dict[int, dict[str, float]] = {
         "SIM_GYR_BIAS_ON": 0.0017, "SIM_ACC_BIAS_ON": 0.05, "SIM_GPS_RTK_DRFT": 0.01, "SIM_ROTOR_J": 0.0017,
         "MOT_BAT_VOLT_MAX": 52.5},
 }
+REALISTIC = PRESETS[1]  # the defaults: a fresh vehicle is the realistic one (SIM_PRESET 1)
 FLOAT_ERR_TC_S = 10.0
 RTK_DRIFT_TC_S = 600.0
 ACC_ERR_TC_S = 60.0
@@ -90,37 +91,51 @@ class RealismParams:
 
     preset: int = param("SIM_PRESET", 1, "", 0, 1, "Sets the realism parameters below: 0 ideal (all off), 1 a "
                         "Matrice 300-class vehicle.", integer=True, values=((0, "ideal"), (1, "realistic")))
-    mot_vref: float = param("SIM_MOT_VREF", 52.5, "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
-                            "their speed scales with the voltage over it (0: thrust independent of voltage).")
-    ground_effect: int = param("SIM_GND_EFFECT", 1, "", 0, 1, "Ground effect on rotor thrust (Cheeseman-Bennett).",
-                               integer=True, values=((0, "off"), (1, "on")))
-    vib_acc: float = param("SIM_VIB_ACC", 3.0, "m/s²", 0, 100, "Accelerometer vibration: each rotor's line at hover, "
-                           "per axis; broadband a quarter of it.")
-    vib_gyr: float = param("SIM_VIB_GYR", 0.02, "rad/s", 0, 5, "Gyro vibration: each rotor's line at hover, per axis; "
-                           "broadband a quarter of it.")
+    mot_vref: float = param(
+        "SIM_MOT_VREF", REALISTIC["SIM_MOT_VREF"], "V", 0, 100, "Pack voltage at which the rotors reach full speed; "
+        "their speed scales with the voltage over it (0: thrust independent of voltage).")
+    ground_effect: int = param(
+        "SIM_GND_EFFECT", REALISTIC["SIM_GND_EFFECT"], "", 0, 1, "Ground effect on rotor thrust (Cheeseman-Bennett).",
+        integer=True, values=((0, "off"), (1, "on")))
+    vib_acc: float = param(
+        "SIM_VIB_ACC", REALISTIC["SIM_VIB_ACC"], "m/s²", 0, 100, "Accelerometer vibration: each rotor's line at hover, "
+        "per axis; broadband a quarter of it.")
+    vib_gyr: float = param(
+        "SIM_VIB_GYR", REALISTIC["SIM_VIB_GYR"], "rad/s", 0, 5, "Gyro vibration: each rotor's line at hover, per axis; "
+        "broadband a quarter of it.")
     acc_range: float = param("SIM_ACC_RANGE", 16, "g", 2, 32, "Accelerometer range: each axis clips at it.")
     gyr_range: float = param("SIM_GYR_RANGE", 2000, "deg/s", 125, 4000, "Gyro range: each axis clips at it.")
-    gps_float_ph: float = param("SIM_GPS_FLT_PH", 2.0, "1/h", 0, 3600, "RTK float episodes an hour (an RTK-fixed "
-                                "receiver only).")
+    gps_float_ph: float = param(
+        "SIM_GPS_FLT_PH", REALISTIC["SIM_GPS_FLT_PH"], "1/h", 0, 3600, "RTK float episodes an hour (an RTK-fixed "
+        "receiver only).")
     gps_float_s: float = param("SIM_GPS_FLT_S", 20, "s", 1, 3600, "Mean length of an RTK float episode.")
     gps_float_err: float = param("SIM_GPS_FLT_ERR", 0.15, "m", 0, 10, "Sigma of the float solution's extra "
                                  "position error, per axis.")
-    gps_acc_err: float = param("SIM_GPS_ACC_ERR", 0.3, "", 0, 2, "Log-sigma of the error of the receiver's reported "
-                               "accuracy (0: it reports the true sigma).")
-    mag_mot_x: float = param("SIM_MAG_MOT_X", 0, "mGauss/A", -100, 100, "Compass field from motor current, body "
-                             "forward, per ampere.")
-    mag_mot_y: float = param("SIM_MAG_MOT_Y", 0, "mGauss/A", -100, 100, "The same, body right.")
-    mag_mot_z: float = param("SIM_MAG_MOT_Z", 0.5, "mGauss/A", -100, 100, "The same, body down.")
-    acc_scal: float = param("SIM_ACC_SCAL", 0.003, "", 0, 0.1, "Sigma of each accelerometer axis's scale-factor error.")
-    gyr_scal: float = param("SIM_GYR_SCAL", 0.003, "", 0, 0.1, "Sigma of each gyro axis's scale-factor error.")
-    imu_misal: float = param("SIM_IMU_MISAL", 0.002, "rad", 0, 0.1, "Sigma of the IMU frame's misalignment to the "
-                             "body, per axis.")
-    gps_rtk_drift: float = param("SIM_GPS_RTK_DRFT", 0.01, "m", 0, 1, "Sigma of an RTK-fixed solution's slow error "
-                                 "(600 s), per horizontal axis; 1.5x vertically.")
-    rotor_j: float = param("SIM_ROTOR_J", 0.0017, "kg·m²", 0, 0.1, "Each rotor's moment of inertia: spin-up yaw "
-                           "torque and gyroscopic torque (0: none).")
-    baro_gnd: float = param("SIM_BARO_GND", 0.3, "m", 0, 5, "Baro reading low by this at touchdown under hover "
-                            "thrust (rotor downwash), to nothing two rotor diameters up.")
+    gps_acc_err: float = param(
+        "SIM_GPS_ACC_ERR", REALISTIC["SIM_GPS_ACC_ERR"], "", 0, 2, "Log-sigma of the error of the receiver's reported "
+        "accuracy (0: it reports the true sigma).")
+    mag_mot_x: float = param(
+        "SIM_MAG_MOT_X", REALISTIC["SIM_MAG_MOT_X"], "mGauss/A", -100, 100, "Compass field from motor current, body "
+        "forward, per ampere.")
+    mag_mot_y: float = param(
+        "SIM_MAG_MOT_Y", REALISTIC["SIM_MAG_MOT_Y"], "mGauss/A", -100, 100, "The same, body right.")
+    mag_mot_z: float = param("SIM_MAG_MOT_Z", REALISTIC["SIM_MAG_MOT_Z"], "mGauss/A", -100, 100, "The same, body down.")
+    acc_scal: float = param(
+        "SIM_ACC_SCAL", REALISTIC["SIM_ACC_SCAL"], "", 0, 0.1, "Sigma of each accelerometer axis's scale-factor error.")
+    gyr_scal: float = param(
+        "SIM_GYR_SCAL", REALISTIC["SIM_GYR_SCAL"], "", 0, 0.1, "Sigma of each gyro axis's scale-factor error.")
+    imu_misal: float = param(
+        "SIM_IMU_MISAL", REALISTIC["SIM_IMU_MISAL"], "rad", 0, 0.1, "Sigma of the IMU frame's misalignment to the "
+        "body, per axis.")
+    gps_rtk_drift: float = param(
+        "SIM_GPS_RTK_DRFT", REALISTIC["SIM_GPS_RTK_DRFT"], "m", 0, 1, "Sigma of an RTK-fixed solution's slow error "
+        "(600 s), per horizontal axis; 1.5x vertically.")
+    rotor_j: float = param(
+        "SIM_ROTOR_J", REALISTIC["SIM_ROTOR_J"], "kg·m²", 0, 0.1, "Each rotor's moment of inertia: spin-up yaw "
+        "torque and gyroscopic torque (0: none).")
+    baro_gnd: float = param(
+        "SIM_BARO_GND", REALISTIC["SIM_BARO_GND"], "m", 0, 5, "Baro reading low by this at touchdown under hover "
+        "thrust (rotor downwash), to nothing two rotor diameters up.")
 
 
 def ground_effect_factor(height_m: float) -> float:

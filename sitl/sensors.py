@@ -49,6 +49,7 @@ from fcu.messages import (
     VehicleState,
 )
 from fcu.params import param
+from sitl.realism import REALISTIC
 
 # -- physical constants ---------------------------------------------------------------
 
@@ -169,7 +170,7 @@ class ImuConfig:
         "Gyro bias correlation time (first-order Gauss-Markov); 0 makes it a pure random walk.",
     )
     gyro_bias_on: float = param(
-        "SIM_GYR_BIAS_ON", 0.0017, "rad/s", 0, 0.5,
+        "SIM_GYR_BIAS_ON", REALISTIC["SIM_GYR_BIAS_ON"], "rad/s", 0, 0.5,
         "Sigma of the constant gyro bias drawn at turn-on (PX4 sim uses 0.0087).",
     )
     accel_noise: float = param(
@@ -185,7 +186,7 @@ class ImuConfig:
         "Accelerometer bias correlation time (first-order Gauss-Markov); 0 makes it a pure random walk.",
     )
     accel_bias_on: float = param(
-        "SIM_ACC_BIAS_ON", 0.05, "m/s²", 0, 2,
+        "SIM_ACC_BIAS_ON", REALISTIC["SIM_ACC_BIAS_ON"], "m/s²", 0, 2,
         "Sigma of the constant accelerometer bias drawn at turn-on (PX4 sim uses 0.196).",
     )
 
